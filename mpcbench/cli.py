@@ -1,0 +1,78 @@
+"""`run-study [STUDY.toml ...]`: run studies and write results/<name>/."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from mpcbench.formulations.relaxed import DEFAULT_STUDY_READING, READINGS
+from mpcbench.model import InputError
+from mpcbench.report import metrics_frame, write_results
+from mpcbench.run import run_study
+from mpcbench.study import load_study
+
+STUDIES_DIR = Path(__file__).resolve().parent.parent / "studies"
+PAPER_STUDIES = ("paper_tape.toml", "paper_jet.toml")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="run-study",
+        description="Run mpcbench studies. With no study file, runs the bundled paper studies "
+        f"({', '.join(PAPER_STUDIES)}).",
+    )
+    parser.add_argument("studies", nargs="*", type=Path, help="study TOML files")
+    parser.add_argument(
+        "--results-dir",
+        type=Path,
+        default=Path("results"),
+        help="folder that receives <study-name>/ (default: ./results)",
+    )
+    parser.add_argument(
+        "--list-readings",
+        action="store_true",
+        help="list the named readings of the relaxed weights and exit",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no per-run progress lines")
+    args = parser.parse_args(argv)
+
+    if args.list_readings:
+        for name, (_, description) in READINGS.items():
+            marker = " (bundled studies' default)" if name == DEFAULT_STUDY_READING else ""
+            print(f"{name:16s} {description}{marker}")
+        return 0
+    paths = args.studies or [STUDIES_DIR / name for name in PAPER_STUDIES]
+    try:
+        studies = [load_study(path) for path in paths]
+    except InputError as exc:
+        print(f"run-study: error: {exc}", file=sys.stderr)
+        return 2
+    for study in studies:
+        for warning in study.warnings:
+            print(f"run-study: warning: {warning}", file=sys.stderr)
+        results = run_study(study, log=not args.quiet)
+        out = write_results(study, results, args.results_dir / study.name)
+        frame = metrics_frame(results)
+        columns = [
+            c
+            for c in (
+                "scenario",
+                "controller",
+                "solver",
+                "status",
+                "iae_y1",
+                "iae_y2",
+                "max_viol_y",
+                "max_viol_u",
+                "step_us_median",
+            )
+            if c in frame
+        ]
+        print(f"\n{study.name} -> {out}")
+        print(frame[columns].to_string(index=False))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

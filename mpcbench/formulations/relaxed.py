@@ -1,0 +1,175 @@
+"""The paper's relaxed-cost MPC, built symbolically in CasADi (PAPER.md 2-3).
+
+`cost_function` writes J of eqs. 8-12 as a sum over the horizon; `qp_terms`
+differentiates it to obtain H, F1, F2, F3 (eq. 13) so the closed forms are
+derived, not transcribed. `weights_function` is eqs. 18-21 under a `Reading`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Literal
+
+import casadi as ca
+
+from mpcbench.model import InputError, Plant
+
+QForm = Literal["exp-product", "exp-times-c"]
+Distance = Literal["literal", "guarded"]
+PreviousIncrement = Literal["previous-increment", "same-increment"]
+CRule = Literal["paired", "max"]
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One interpretation of the points PAPER.md 3 leaves open. Defaults are the literal text."""
+
+    q_form: QForm = "exp-product"
+    """'exp-product': q = e^(sigma c) (literal eq. 20); 'exp-times-c': q = e^sigma * c."""
+    distance: Distance = "literal"
+    """'literal': min(|v - vmax|, |v - vmin|) (zero on a bound, grows again outside);
+    'guarded': signed distance to [vmin, vmax], floored at `guard_eps`."""
+    guard_eps: float = 1e-3
+    """Floor of the guarded distance, in the variable's units."""
+    previous_increment: PreviousIncrement = "previous-increment"
+    """du^p of eq. 21: 'previous-increment' = u(k-2) - u(k-3) (r has a second difference);
+    'same-increment' = du^ itself (the term vanishes, r = c)."""
+    c_rule: CRule = "paired"
+    """How output p picks its input distance c: 'paired' uses input p (needs nr == nu);
+    'max' uses the input nearest to a bound (max over all c)."""
+    saturate_input: bool = False
+    """Clip the applied input to [umin, umax]; the paper claims no clipping is needed."""
+    preview: bool = False
+    """w~ previews the scheduled reference over the horizon; otherwise w(k) is repeated."""
+
+    def __post_init__(self) -> None:
+        allowed = {
+            "q_form": QForm.__args__,
+            "distance": Distance.__args__,
+            "previous_increment": PreviousIncrement.__args__,
+            "c_rule": CRule.__args__,
+        }
+        for name, options in allowed.items():
+            if getattr(self, name) not in options:
+                raise InputError(
+                    f"reading.{name}: expected one of {list(options)}, got {getattr(self, name)!r}"
+                )
+        if not self.guard_eps > 0:
+            raise InputError(f"reading.guard_eps: expected a positive number, got {self.guard_eps}")
+
+    def as_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+PAPER_LITERAL = Reading()
+READINGS: dict[str, tuple[Reading, str]] = {
+    "paper-literal": (PAPER_LITERAL, "eq. 20 as printed: q = e^(sigma c), unguarded distances"),
+    "exp-times-c": (replace(PAPER_LITERAL, q_form="exp-times-c"), "q = e^sigma * c, unguarded"),
+    "guarded": (
+        replace(PAPER_LITERAL, q_form="exp-times-c", distance="guarded"),
+        "q = e^sigma * c, distances to the feasible interval floored at guard_eps",
+    ),
+    "bounded": (
+        replace(PAPER_LITERAL, q_form="exp-times-c", distance="guarded", saturate_input=True),
+        "guarded, and the applied input clipped to its bounds (default of the bundled studies)",
+    ),
+}
+DEFAULT_STUDY_READING = "bounded"
+
+
+def reading_from_spec(spec: str | dict[str, object]) -> Reading:
+    """A named reading, or a table `{base = "name", field = value, ...}` overriding one."""
+    if isinstance(spec, str):
+        if spec not in READINGS:
+            raise InputError(f"reading: unknown reading {spec!r}; expected one of {list(READINGS)}")
+        return READINGS[spec][0]
+    overrides = dict(spec)
+    base = reading_from_spec(str(overrides.pop("base", "paper-literal")))
+    known = {f.name for f in fields(Reading)}
+    unknown = set(overrides) - known
+    if unknown:
+        raise InputError(
+            f"reading: unknown fields {sorted(unknown)}; expected some of {sorted(known)}"
+        )
+    return replace(base, **overrides)
+
+
+def cost_function(plant: Plant, N: int) -> ca.Function:
+    """J(u~; x, w~, u_p, q, r) of eqs. 8-12 as a CasADi SX Function.
+
+    Written as the sum over the horizon with the model's recursion, not with
+    Phi/Psi, so differentiating it checks eq. 13 independently.
+    """
+    n, nu, nr = plant.n, plant.nu, plant.nr
+    U = ca.SX.sym("u_tilde", N * nu)
+    x = ca.SX.sym("x", n)
+    W = ca.SX.sym("w_tilde", N * nr)
+    u_p = ca.SX.sym("u_p", nu)
+    q = ca.SX.sym("q", nr)
+    r = ca.SX.sym("r", nu)
+    A, B, C = ca.DM(plant.A), ca.DM(plant.B), ca.DM(plant.C)
+    J = 0
+    state = x
+    previous = u_p
+    for i in range(N):
+        u_i = U[i * nu : (i + 1) * nu]
+        state = A @ state + B @ u_i
+        error = C @ state - W[i * nr : (i + 1) * nr]
+        move = u_i - previous
+        J += ca.dot(q * error, error) + ca.dot(r * move, move)
+        previous = u_i
+    return ca.Function(
+        "J", [U, x, W, u_p, q, r], [J], ["u_tilde", "x", "w_tilde", "u_p", "q", "r"], ["J"]
+    )
+
+
+def qp_terms(plant: Plant, N: int) -> ca.Function:
+    """(q, r) -> (H, F1, F2, F3) with J = 1/2 u~'H u~ + (F1 x + F2 w~ + F3 u_p)'u~ + const."""
+    J_fn = cost_function(plant, N)
+    U, x, W, u_p, q, r = (ca.SX.sym(s.name(), s.sparsity()) for s in J_fn.sx_in())
+    J = J_fn(U, x, W, u_p, q, r)
+    H, gradient = ca.hessian(J, U)
+    F1 = ca.jacobian(gradient, x)
+    F2 = ca.jacobian(gradient, W)
+    F3 = ca.jacobian(gradient, u_p)
+    return ca.Function(
+        "qp_terms",
+        [q, r],
+        [ca.densify(M) for M in (H, F1, F2, F3)],
+        ["q", "r"],
+        ["H", "F1", "F2", "F3"],
+    )
+
+
+def _distance(v: ca.SX, vmin: ca.SX, vmax: ca.SX, reading: Reading) -> ca.SX:
+    if reading.distance == "literal":
+        return ca.fmin(ca.fabs(v - vmax), ca.fabs(v - vmin))
+    return ca.fmax(ca.fmin(v - vmin, vmax - v), reading.guard_eps)
+
+
+def weights_function(nr: int, nu: int, reading: Reading) -> ca.Function:
+    """Eqs. 18-21 in causal indexing (PAPER.md 3, reading 2).
+
+    At instant k the controller knows y(k), y(k-1) and the applied u(k-1), u(k-2),
+    u(k-3). Then y^ = 2 y(k) - y(k-1), u^ = 2 u(k-1) - u(k-2), du^ = u(k-1) - u(k-2).
+    """
+    if reading.c_rule == "paired" and nr != nu:
+        raise InputError(
+            f"reading.c_rule: 'paired' pairs output p with input p and needs nr == nu "
+            f"(got nr={nr}, nu={nu}); use c_rule = 'max'"
+        )
+    y, y_prev, w, ymin, ymax = (ca.SX.sym(s, nr) for s in ("y", "y_prev", "w", "ymin", "ymax"))
+    u1, u2, u3, umin, umax = (ca.SX.sym(s, nu) for s in ("u_km1", "u_km2", "u_km3", "umin", "umax"))
+    alpha = ca.SX.sym("alpha")
+    y_hat = 2 * y - y_prev
+    u_hat = 2 * u1 - u2
+    du_hat = u1 - u2
+    du_prev = u2 - u3 if reading.previous_increment == "previous-increment" else du_hat
+    c = 1 / _distance(u_hat, umin, umax, reading)
+    sigma = alpha + ca.fabs(y_hat - w) / _distance(y_hat, ymin, ymax, reading)
+    c_out = c if reading.c_rule == "paired" else ca.repmat(ca.mmax(c), nr, 1)
+    q = ca.exp(sigma * c_out) if reading.q_form == "exp-product" else ca.exp(sigma) * c_out
+    r = c + ca.fabs(du_hat - du_prev)
+    inputs = [y, y_prev, u1, u2, u3, w, ymin, ymax, umin, umax, alpha]
+    names = ["y", "y_prev", "u_km1", "u_km2", "u_km3", "w", "ymin", "ymax", "umin", "umax", "alpha"]
+    return ca.Function("relaxed_weights", inputs, [q, r], names, ["q", "r"])

@@ -1,0 +1,363 @@
+"""Write a study's results (DESIGN.md results contract), all or nothing.
+
+Everything goes to a temporary folder beside the target, which then replaces
+`results/<study>/` in one rename, so an interrupted study never leaves a
+half-written result.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import shutil
+import subprocess
+import sys
+from datetime import UTC, datetime
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from threadpoolctl import threadpool_info
+
+from mpcbench.paper import PAPER_CASES, PaperCase
+from mpcbench.run import RunResult
+from mpcbench.simulate import Trajectory
+from mpcbench.study import Study
+
+PACKAGES = (
+    "mpcbench",
+    "casadi",
+    "numpy",
+    "scipy",
+    "control",
+    "pandas",
+    "threadpoolctl",
+    "matplotlib",
+    "osqp",
+    "proxsuite",
+    "cvxpy",
+    "clarabel",
+    "daqp",
+    "quadprog",
+)
+
+
+def trajectory_frame(traj: Trajectory) -> pd.DataFrame:
+    """One row per step: k, t, w<i>, y<i>, u<i>, x<i>, bounds, sn, step_us, status, q<i>, r<i>."""
+    columns: dict[str, object] = {"k": np.arange(traj.steps), "t": traj.t}
+    for prefix, data in (
+        ("w", traj.w),
+        ("y", traj.y),
+        ("u", traj.u),
+        ("x", traj.x),
+        ("ymin", traj.ymin),
+        ("ymax", traj.ymax),
+        ("umin", traj.umin),
+        ("umax", traj.umax),
+    ):
+        for i in range(data.shape[1]):
+            columns[f"{prefix}{i + 1}"] = data[:, i]
+    columns["sn"] = traj.sn
+    columns["step_us"] = traj.step_ns / 1e3
+    columns["status"] = traj.status
+    for prefix, data in (("q", traj.q), ("r", traj.r)):
+        if data is not None:
+            for i in range(data.shape[1]):
+                columns[f"{prefix}{i + 1}"] = data[:, i]
+    return pd.DataFrame(columns)
+
+
+def write_results(study: Study, results: list[RunResult], out_dir: Path) -> Path:
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = out_dir.parent / f".{out_dir.name}.tmp"
+    shutil.rmtree(staging, ignore_errors=True)
+    (staging / "trajectories").mkdir(parents=True)
+    metrics = metrics_frame(results)
+    metrics.to_csv(staging / "metrics.csv", index=False)
+    for result in results:
+        if result.trajectory is not None:
+            t = result.trajectory
+            name = f"{t.plant.name}__{result.scenario}__{result.controller.name}__{t.solver}.csv"
+            trajectory_frame(t).to_csv(staging / "trajectories" / name, index=False)
+    (staging / "summary.md").write_text(summary_markdown(study, metrics))
+    (staging / "manifest.json").write_text(json.dumps(manifest(study, results), indent=2) + "\n")
+    _figures(results, staging / "figures")
+    _swap_into_place(staging, out_dir)
+    return out_dir
+
+
+def metrics_frame(results: list[RunResult]) -> pd.DataFrame:
+    frame = pd.DataFrame([r.row for r in results])
+    return frame.sort_values(
+        ["plant", "scenario", "controller", "solver"], kind="stable"
+    ).reset_index(drop=True)
+
+
+def _swap_into_place(staging: Path, out_dir: Path) -> None:
+    previous = out_dir.parent / f".{out_dir.name}.old"
+    shutil.rmtree(previous, ignore_errors=True)
+    if out_dir.exists():
+        os.replace(out_dir, previous)
+    os.replace(staging, out_dir)
+    shutil.rmtree(previous, ignore_errors=True)
+
+
+def _figures(results: list[RunResult], folder: Path) -> None:
+    from mpcbench.figures import trajectory_figure
+
+    folder.mkdir()
+    for result in results:
+        if result.trajectory is not None:
+            t = result.trajectory
+            name = f"{t.plant.name}__{result.scenario}__{result.controller.name}__{t.solver}.png"
+            trajectory_figure(t, folder / name)
+
+
+def _fmt(value: object, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float):
+        if math.isinf(value):
+            return "not settled" if value > 0 else "-inf"
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def summary_markdown(study: Study, metrics: pd.DataFrame) -> str:
+    plant = study.plant
+    paper = PAPER_CASES.get(study.paper) if study.paper else None
+    lines = [f"# Study `{study.name}`", "", study.description, ""]
+    lines += [
+        f"Plant `{plant.name}` ({plant.description}), Ts = {plant.Ts} s. "
+        "Tracking metrics are over all reference steps of a scenario (max over steps); "
+        "settling is the 2 % band; S_N is computed outside the timed controller call.",
+        "",
+    ]
+    if study.warnings:
+        lines += ["**Warnings at load time:**", ""] + [f"- {w}" for w in study.warnings] + [""]
+    for scenario, rows in metrics.groupby("scenario", sort=True):
+        lines += _tracking_table(str(scenario), rows, plant.nr, paper)
+        lines += _timing_table(str(scenario), rows, paper)
+    errors = metrics[metrics["status"] == "error"]
+    if len(errors):
+        lines += ["Runs that raised an error are listed with status `error`; see the run log.", ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _tracking_table(
+    scenario: str, rows: pd.DataFrame, nr: int, paper: PaperCase | None
+) -> list[str]:
+    header = ["controller", "solver", "status"]
+    for i in range(1, nr + 1):
+        header += [f"IAE y{i}", f"overshoot y{i} %", f"settling y{i} s"]
+    header += [
+        "max viol y",
+        "max viol u",
+        "viol steps y/u",
+        "S_N min",
+        "S_N max",
+        "ill-cond. steps",
+    ]
+    lines = [
+        f"### Tracking, constraints and stability: scenario `{scenario}`",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+    ]
+    for _, row in rows.iterrows():
+        cells = [row["controller"], row["solver"], _status_cell(row)]
+        for i in range(1, nr + 1):
+            cells += [
+                _fmt(row.get(f"iae_y{i}")),
+                _fmt(row.get(f"overshoot_pct_y{i}")),
+                _fmt(row.get(f"settling_s_y{i}")),
+            ]
+        cells += [
+            _fmt(row.get("max_viol_y")),
+            _fmt(row.get("max_viol_u")),
+            f"{_fmt(row.get('viol_steps_y'))}/{_fmt(row.get('viol_steps_u'))}",
+            _fmt(row.get("sn_min")),
+            _fmt(row.get("sn_max")),
+            _fmt(row.get("ill_conditioned_steps")),
+        ]
+        lines.append("| " + " | ".join(map(str, cells)) + " |")
+    if paper is not None:
+        cells = ["**paper** (reported)", "MATLAB", "-"]
+        for i in range(nr):
+            cells += ["-", paper.overshoot_pct[i], _fmt(paper.settling_s[i])]
+        cells += ["-", "-", "-", _fmt(paper.sn_range[0]), _fmt(paper.sn_range[1]), "-"]
+        lines.append("| " + " | ".join(cells) + " |")
+        lines += [
+            "",
+            f"Paper row: {paper.title}; its scenario is not published exactly, so tracking "
+            "figures compare shapes, not the same signals. S_N range read off the paper's figure.",
+        ]
+    return lines + [""]
+
+
+def _status_cell(row: pd.Series) -> str:
+    if row["status"] == "diverged":
+        return f"diverged at step {int(row['diverged_step'])}"
+    return str(row["status"])
+
+
+def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) -> list[str]:
+    header = [
+        "controller",
+        "solver",
+        "steps",
+        "total s",
+        "computing u s",
+        "share %",
+        "step median us",
+        "step p95 us",
+        "step max us",
+    ]
+    lines = [
+        f"### Execution time (as the paper's Tables 2/3): scenario `{scenario}`",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+    ]
+    for _, row in rows.iterrows():
+        cells = [
+            row["controller"],
+            row["solver"],
+            _fmt(row.get("steps")),
+            _fmt(row.get("total_s")),
+            _fmt(row.get("compute_s")),
+            _fmt(row.get("compute_pct")),
+            _fmt(row.get("step_us_median")),
+            _fmt(row.get("step_us_p95")),
+            _fmt(row.get("step_us_max")),
+        ]
+        lines.append("| " + " | ".join(map(str, cells)) + " |")
+    if paper is not None:
+        for timing in paper.timings:
+            cells = [
+                f"**paper** {timing.controller}",
+                "MATLAB 2019 (quadprog)" if "[" in timing.controller else "MATLAB 2019",
+                str(timing.steps),
+                _fmt(timing.total_s),
+                _fmt(timing.compute_s),
+                _fmt(timing.compute_pct),
+                _fmt(timing.compute_s / timing.steps * 1e6),
+                "-",
+                "-",
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Our total is the closed-loop wall time (plant update, logging, S_N eigenvalues and "
+        "controller); the paper's total is its MATLAB script's. Paper rows are MATLAB 2019 "
+        "figures, "
+        "not runs of ours; their per-step median column is total/steps.",
+    ]
+    return lines + [""]
+
+
+def manifest(study: Study, results: list[RunResult]) -> dict[str, object]:
+    plant = study.plant
+
+    def matrix(m: np.ndarray | None) -> list[list[float]] | None:
+        return None if m is None else np.asarray(m).tolist()
+
+    return {
+        "study": study.name,
+        "study_file": str(study.source) if study.source else None,
+        "study_sha256": study.sha256,
+        "git_commit": _git_commit(),
+        "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "command": sys.argv,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "cpu": _cpu_name(),
+        "cpu_count": os.cpu_count(),
+        "blas": {
+            "threadpools": threadpool_info(),
+            "threads_in_timed_loop": 1,
+            "env": {
+                k: os.environ.get(k)
+                for k in (
+                    "OPENBLAS_CORETYPE",
+                    "OPENBLAS_L2_SIZE",
+                    "OPENBLAS_NUM_THREADS",
+                    "OMP_NUM_THREADS",
+                )
+            },
+        },
+        "packages": _versions(),
+        "timing": {
+            "clock": "time.perf_counter_ns around the controller call",
+            "gc": "disabled in the loop",
+            "warmup_steps": 0,
+        },
+        "plant": {
+            "name": plant.name,
+            "Ts": plant.Ts,
+            "A": matrix(plant.A),
+            "B": matrix(plant.B),
+            "C": matrix(plant.C),
+            "Ac": matrix(plant.Ac),
+            "Bc": matrix(plant.Bc),
+            "Cc": matrix(plant.Cc),
+            "parameters": plant.parameters,
+            "states": list(plant.state_names),
+            "inputs": list(plant.input_names),
+            "outputs": list(plant.output_names),
+        },
+        "warnings": list(study.warnings),
+        "runs": [
+            {
+                "scenario": r.scenario,
+                "controller": r.controller.name,
+                "parameters": r.parameters,
+                "status": r.row.get("status"),
+                "error": r.error or None,
+                "message": r.trajectory.message if r.trajectory else None,
+            }
+            for r in results
+        ],
+    }
+
+
+def _versions() -> dict[str, str | None]:
+    versions: dict[str, str | None] = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def _git_commit() -> str | None:
+    try:
+        root = Path(__file__).resolve().parent.parent
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        return commit + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"

@@ -1,0 +1,147 @@
+"""Closed-loop scenarios: piecewise-constant reference and bound schedules."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpcbench.model import InputError, Plant, as_vector
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Schedules are per step: `reference[k]` is w(k), `ymin[k]` etc. the bounds at k.
+
+    Built from change times by `Scenario.from_changes`; a reference and a bound may
+    change at the same instant.
+    """
+
+    name: str
+    steps: int
+    x0: np.ndarray
+    u0: np.ndarray
+    reference: np.ndarray  # (steps + 1, nr); `preview` holds the last value beyond
+    ymin: np.ndarray
+    ymax: np.ndarray
+    umin: np.ndarray
+    umax: np.ndarray
+    reference_changes: tuple[tuple[float, tuple[float, ...]], ...] = ()
+    bound_changes: tuple[tuple[float, dict[str, tuple[float, ...]]], ...] = ()
+
+    @classmethod
+    def from_changes(
+        cls,
+        name: str,
+        plant: Plant,
+        duration_s: float,
+        reference: list[tuple[float, object]],
+        bounds: list[tuple[float, dict[str, object]]],
+        x0: object | None = None,
+        u0: object | None = None,
+    ) -> Scenario:
+        """`reference`: [(t, w), ...]; `bounds`: [(t, {ymin, ymax, umin, umax} subset), ...].
+
+        Each list must start at t = 0; later entries hold from their time on (bounds
+        entries only change the fields they name). Times must be multiples of Ts.
+        """
+        where = f"scenario {name}"
+        steps = _step_index(duration_s, plant.Ts, f"{where}: duration_s")
+        if steps < 1:
+            raise InputError(f"{where}: duration_s must cover at least one sampling period")
+        if not reference or not bounds:
+            raise InputError(f"{where}: needs at least one reference entry and one bounds entry")
+        horizon = steps + 1  # w(steps) is the last preview value; later ones hold it
+        w = np.empty((horizon, plant.nr))
+        ref_changes = []
+        for i, (t, value) in enumerate(_sorted_from_zero(reference, f"{where}: reference")):
+            k = _step_index(t, plant.Ts, f"{where}: reference[{i}].t")
+            vec = as_vector(value, f"{where}: reference[{i}].w", plant.nr)
+            w[k:] = vec
+            ref_changes.append((float(t), tuple(vec.tolist())))
+        sizes = {"ymin": plant.nr, "ymax": plant.nr, "umin": plant.nu, "umax": plant.nu}
+        schedule = {key: np.full((horizon, size), np.nan) for key, size in sizes.items()}
+        bound_changes = []
+        for i, (t, entry) in enumerate(_sorted_from_zero(bounds, f"{where}: bounds")):
+            k = _step_index(t, plant.Ts, f"{where}: bounds[{i}].t")
+            unknown = set(entry) - set(sizes)
+            if unknown:
+                raise InputError(f"{where}: bounds[{i}] has unknown fields {sorted(unknown)}")
+            if i == 0 and set(entry) != set(sizes):
+                raise InputError(f"{where}: bounds[0] (t = 0) must give all of {sorted(sizes)}")
+            change = {}
+            for key, value in entry.items():
+                vec = as_vector(value, f"{where}: bounds[{i}].{key}", sizes[key])
+                schedule[key][k:] = vec
+                change[key] = tuple(vec.tolist())
+            bound_changes.append((float(t), change))
+        for low, high in (("ymin", "ymax"), ("umin", "umax")):
+            bad = np.argwhere(schedule[low][:steps] > schedule[high][:steps])
+            if bad.size:
+                k = int(bad[0, 0])
+                raise InputError(f"{where}: {low} > {high} at t = {k * plant.Ts:g} s")
+        x0_vec = np.zeros(plant.n) if x0 is None else as_vector(x0, f"{where}: x0", plant.n)
+        u0_vec = np.zeros(plant.nu) if u0 is None else as_vector(u0, f"{where}: u0", plant.nu)
+        return cls(
+            name=name,
+            steps=steps,
+            x0=x0_vec,
+            u0=u0_vec,
+            reference=w,
+            reference_changes=tuple(ref_changes),
+            bound_changes=tuple(bound_changes),
+            **schedule,
+        )
+
+    def preview(self, k: int, N: int, use_preview: bool) -> np.ndarray:
+        """w~ at instant k: w(k+1..k+N) from the schedule, or w(k) repeated N times."""
+        if use_preview:
+            index = np.minimum(np.arange(k + 1, k + 1 + N), len(self.reference) - 1)
+            return self.reference[index]
+        return np.repeat(self.reference[k : k + 1], N, axis=0)
+
+    def reachability_warnings(self, plant: Plant) -> list[str]:
+        """One line per reference step whose steady-state input lies outside the input
+        bounds, or whose value lies outside the output bounds, active at that instant."""
+        warnings = []
+        for t, w in self.reference_changes:
+            k = round(t / plant.Ts)
+            if k >= self.steps:
+                continue
+            _, u_ss = plant.steady_state(np.array(w))
+            lo, hi = self.umin[k], self.umax[k]
+            where = f"scenario {self.name}, reference step at t = {t:g} s (w = {list(w)})"
+            if np.any(u_ss < lo - 1e-9) or np.any(u_ss > hi + 1e-9):
+                warnings.append(
+                    f"{where} needs steady-state input u = {np.round(u_ss, 4).tolist()}, "
+                    f"outside the input bounds [{lo.tolist()}, {hi.tolist()}] active then"
+                )
+            if np.any(np.array(w) < self.ymin[k]) or np.any(np.array(w) > self.ymax[k]):
+                warnings.append(
+                    f"{where} lies outside the output bounds "
+                    f"[{self.ymin[k].tolist()}, {self.ymax[k].tolist()}] active then"
+                )
+        return warnings
+
+
+def _step_index(t: object, Ts: float, field_name: str) -> int:
+    try:
+        t = float(t)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{field_name}: expected a time in seconds, got {t!r}") from exc
+    k = round(t / Ts)
+    if not np.isfinite(t) or t < 0 or abs(k * Ts - t) > 1e-9 * max(1.0, abs(t)):
+        raise InputError(f"{field_name}: expected a non-negative multiple of Ts = {Ts} s, got {t}")
+    return k
+
+
+def _sorted_from_zero(
+    entries: list[tuple[float, object]], field_name: str
+) -> list[tuple[float, object]]:
+    ordered = sorted(entries, key=lambda e: float(e[0]))
+    if float(ordered[0][0]) != 0.0:
+        raise InputError(f"{field_name}: the first entry must be at t = 0, got t = {ordered[0][0]}")
+    times = [float(e[0]) for e in ordered]
+    if len(set(times)) != len(times):
+        raise InputError(f"{field_name}: two entries at the same time")
+    return ordered

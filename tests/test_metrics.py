@@ -1,0 +1,332 @@
+"""Metrics against values derived by hand (each test names its derivation)."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from mpcbench.metrics import VIOLATION_TOL, Step, reference_steps, run_metrics, timing_stats
+from mpcbench.model import Plant
+from mpcbench.simulate import Trajectory
+
+TS = 0.1
+
+ROW_KEYS_1X1 = [
+    "plant",
+    "scenario",
+    "controller",
+    "solver",
+    "status",
+    "steps",
+    "steps_requested",
+    "diverged_step",
+    "ill_conditioned_steps",
+    "iae_y1",
+    "ise_y1",
+    "overshoot_pct_y1",
+    "settling_s_y1",
+    "max_viol_y",
+    "int_viol_y",
+    "max_viol_u",
+    "int_viol_u",
+    "viol_steps_y",
+    "viol_steps_u",
+    "sn_min",
+    "sn_max",
+    "step_us_median",
+    "step_us_p95",
+    "step_us_max",
+    "compute_s",
+    "total_s",
+    "compute_pct",
+]
+
+
+def make_plant(nr: int = 1, nu: int = 1) -> Plant:
+    """A trivial stable plant; metrics only read its name, Ts, nr and nu."""
+    n = max(nr, nu)
+    return Plant(
+        name="p",
+        A=0.5 * np.eye(n),
+        B=np.eye(n)[:, :nu],
+        C=np.eye(n)[:nr, :],
+        Ts=TS,
+        state_names=tuple(f"x{i}" for i in range(n)),
+        input_names=tuple(f"u{i}" for i in range(nu)),
+        output_names=tuple(f"y{i}" for i in range(nr)),
+        state_units=("-",) * n,
+        input_units=("-",) * nu,
+        output_units=("-",) * nr,
+    )
+
+
+def _columns(a: np.ndarray) -> np.ndarray:
+    """(K,) -> (K, 1); 2-D arrays pass through (also empty (0, m) ones)."""
+    a = np.asarray(a, dtype=float)
+    return a.reshape(-1, 1) if a.ndim == 1 else a
+
+
+def make_traj(
+    y: np.ndarray,
+    w: np.ndarray,
+    *,
+    u: np.ndarray | None = None,
+    ymin: float | np.ndarray = -np.inf,
+    ymax: float | np.ndarray = np.inf,
+    umin: float | np.ndarray = -np.inf,
+    umax: float | np.ndarray = np.inf,
+    sn: np.ndarray | None = None,
+    step_ns: np.ndarray | None = None,
+    total_s: float = 1.0,
+    steps_requested: int | None = None,
+    run_status: str = "ok",
+    diverged_step: int | None = None,
+) -> Trajectory:
+    """Trajectory from hand-made per-step arrays (1-D arrays mean one signal)."""
+    y = _columns(y)
+    w = _columns(w)
+    K, nr = y.shape
+    u = np.zeros((K, 1)) if u is None else _columns(u)
+    nu = u.shape[1]
+    plant = make_plant(nr, nu)
+    return Trajectory(
+        plant=plant,
+        scenario=SimpleNamespace(name="s", steps=K if steps_requested is None else steps_requested),
+        controller_name="c",
+        solver="sv",
+        t=np.arange(K) * TS,
+        x=np.zeros((K, plant.n)),
+        y=y,
+        w=w,
+        u=u,
+        ymin=np.broadcast_to(ymin, (K, nr)).astype(float),
+        ymax=np.broadcast_to(ymax, (K, nr)).astype(float),
+        umin=np.broadcast_to(umin, (K, nu)).astype(float),
+        umax=np.broadcast_to(umax, (K, nu)).astype(float),
+        sn=np.full(K, 0.5) if sn is None else np.asarray(sn, dtype=float),
+        step_ns=np.full(K, 1000, dtype=np.int64) if step_ns is None else np.asarray(step_ns),
+        status=["ok"] * K,
+        q=None,
+        r=None,
+        total_s=total_s,
+        run_status=run_status,
+        diverged_step=diverged_step,
+    )
+
+
+def test_first_order_step_response() -> None:
+    # Hand derivation: y(k) = 1 - a^k, w = 1, a = 0.5. e(k) = -a^k, so
+    # IAE = Ts sum a^k = Ts / (1 - a), ISE = Ts / (1 - a^2) (a^60 ~ 1e-18 truncation).
+    # Monotone: no overshoot. 0.5^5 = 0.031 > 0.02 >= 0.5^6 = 0.0156 -> settles at t6 = 0.6 s.
+    a, K = 0.5, 60
+    k = np.arange(K)
+    row = run_metrics(make_traj(1.0 - a**k, np.ones(K)))
+    assert row["iae_y1"] == pytest.approx(TS / (1 - a), abs=1e-12)
+    assert row["ise_y1"] == pytest.approx(TS / (1 - a**2), abs=1e-12)
+    assert row["overshoot_pct_y1"] == 0.0
+    assert row["settling_s_y1"] == pytest.approx(0.6)
+
+
+def test_oscillating_response_overshoot_and_settling() -> None:
+    # Hand derivation: y(0) = 0, y(k) = 1 + 0.25 (-0.5)^(k-1) for k >= 1, w = 1.
+    # Peak y(1) = 1.25 -> 25 % overshoot. |y - 1| = 0.25 * 0.5^(k-1): k = 4 gives 0.03125
+    # > 0.02, k = 5 gives 0.015625 <= 0.02 and later rows shrink -> settling t5 - t0 = 0.5 s.
+    # IAE = Ts (1 + 0.25 sum 0.5^j) = Ts * 1.5 (truncation ~1e-18).
+    K = 60
+    k = np.arange(1, K)
+    y = np.concatenate([[0.0], 1.0 + 0.25 * (-0.5) ** (k - 1)])
+    row = run_metrics(make_traj(y, np.ones(K)))
+    assert row["overshoot_pct_y1"] == pytest.approx(25.0)
+    assert row["settling_s_y1"] == pytest.approx(0.5)
+    assert row["iae_y1"] == pytest.approx(1.5 * TS, abs=1e-12)
+
+
+def _up_then_down() -> tuple[np.ndarray, np.ndarray]:
+    """w: 1 on rows 0..19, 0 on 20..39; y(0) = 0 (see test_two_steps for the numbers)."""
+    K = 40
+    w = np.where(np.arange(K) < 20, 1.0, 0.0)
+    y = np.zeros(K)
+    y[1] = 1.1  # up step: 10 % overshoot
+    y[2:21] = 1.0  # settled from row 2; row 20 still belongs to the up step (k1 = 20)
+    y[21] = 1.5  # wrong-way excursion after the down step: must not count for the up step
+    y[22] = -0.3  # down step: undershoot 0.3 below 0 -> 30 % overshoot
+    y[23:] = 0.0
+    return y, w
+
+
+def test_two_steps_segments_and_max() -> None:
+    # Hand derivation (rows in _up_then_down): up step k0 = 0, s = +1, segment rows 1..20:
+    # peak 1.1 -> 10 %, inside band from row 2 -> 0.2 s. Row 21 (1.5) is after k1 = 20.
+    # Down step k0 = 20, s = -1, segment rows 21..39: -(y - 0) peaks at 0.3 -> 30 %;
+    # inside band from row 23 -> t23 - t20 = 0.3 s. Row max: 30 % and 0.3 s.
+    y, w = _up_then_down()
+    t = np.arange(len(y)) * TS
+    up, down = reference_steps(t, y, w)
+    assert (up.output, up.k0, up.k1, up.size) == (0, 0, 20, 1.0)
+    assert up.overshoot_pct == pytest.approx(10.0)
+    assert up.settling_s == pytest.approx(0.2)
+    assert (down.output, down.k0, down.k1, down.size) == (0, 20, 39, -1.0)
+    assert down.overshoot_pct == pytest.approx(30.0)
+    assert down.settling_s == pytest.approx(0.3)
+    row = run_metrics(make_traj(y, w))
+    assert row["overshoot_pct_y1"] == pytest.approx(30.0)
+    assert row["settling_s_y1"] == pytest.approx(0.3)
+
+
+def test_row_k1_belongs_to_the_earlier_step() -> None:
+    # Hand derivation: w = 1 on rows 0..4, 2 on rows 5..9; y(0) = 0, y = 1 on rows 1..4 and
+    # y(5) = 1.2. Row 5 is k1 of the first step (y(5) follows u(4), computed for w = 1):
+    # 20 % overshoot there, and it ends outside the band -> first step never settles.
+    w = np.array([1.0] * 5 + [2.0] * 5)
+    y = np.array([0.0, 1, 1, 1, 1, 1.2, 2, 2, 2, 2])
+    first, second = reference_steps(np.arange(10) * TS, y, w)
+    assert (first.k0, first.k1) == (0, 5)
+    assert first.overshoot_pct == pytest.approx(20.0)
+    assert first.settling_s == math.inf
+    assert (second.k0, second.k1, second.size) == (5, 9, 1.0)
+    assert second.settling_s == pytest.approx(TS)  # inside the band already at k0 + 1
+
+
+def test_step_that_never_settles_is_inf() -> None:
+    # Hand derivation: y stays at 0.5 for a unit step -> last row is 0.5 off, outside 0.02.
+    K = 20
+    y = np.concatenate([[0.0], np.full(K - 1, 0.5)])
+    row = run_metrics(make_traj(y, np.ones(K)))
+    assert row["settling_s_y1"] == math.inf
+    assert row["overshoot_pct_y1"] == 0.0
+
+
+def test_no_step_gives_zero_overshoot_and_settling() -> None:
+    # Hand derivation: y(0) = w(0) and w constant -> no step; tiny 1e-13 change is ignored;
+    # a change on the last row has an empty segment and is skipped.
+    K = 10
+    w = np.ones(K)
+    w[4:] += 1e-13
+    w[-1] = 5.0
+    y = np.ones(K)
+    assert reference_steps(np.arange(K) * TS, y, w) == []
+    row = run_metrics(make_traj(y, w))
+    assert row["overshoot_pct_y1"] == 0.0
+    assert row["settling_s_y1"] == 0.0
+
+
+def test_steps_of_two_outputs_are_separate() -> None:
+    # Hand derivation: output 0 steps at row 0 (0 -> 1), output 1 steps at row 3 (0 -> -2);
+    # output 1's change must not cut output 0's segment (k1 = K - 1 = 5).
+    w = np.array([[1.0, 0.0]] * 3 + [[1.0, -2.0]] * 3)
+    y = np.array([[0.0, 0.0], [1, 0], [1, 0], [1, 0], [1, -2], [1, -2]])
+    steps = reference_steps(np.arange(6) * TS, y, w)
+    assert steps == [
+        Step(output=0, k0=0, k1=5, size=1.0, overshoot_pct=0.0, settling_s=pytest.approx(TS)),
+        Step(output=1, k0=3, k1=5, size=-2.0, overshoot_pct=0.0, settling_s=pytest.approx(TS)),
+    ]
+
+
+def test_violations() -> None:
+    # Hand derivation: ymax = 1, y = 1.3 on two rows -> max 0.3, int = 2 * 0.3 * Ts, 2 steps.
+    # umin = -1, u = -1.2 on three rows -> max 0.2, int = 3 * 0.2 * Ts, 3 steps.
+    # A 1e-10 overrun (< VIOLATION_TOL) counts in max/int but not in viol_steps.
+    K = 10
+    y = np.zeros(K)
+    y[3:5] = 1.3
+    u = np.zeros(K)
+    u[6:9] = -1.2
+    u[9] = 1.0 + 1e-10
+    assert VIOLATION_TOL > 1e-10
+    row = run_metrics(make_traj(y, np.zeros(K), u=u, ymin=-1, ymax=1, umin=-1, umax=1))
+    assert row["max_viol_y"] == pytest.approx(0.3)
+    assert row["int_viol_y"] == pytest.approx(0.6 * TS)
+    assert row["viol_steps_y"] == 2
+    assert row["max_viol_u"] == pytest.approx(0.2)
+    assert row["int_viol_u"] == pytest.approx(0.6 * TS + 1e-10 * TS)
+    assert row["viol_steps_u"] == 3
+
+
+def test_violations_two_outputs_max_and_sum() -> None:
+    # Hand derivation: row 2 has y1 0.3 over and y2 0.1 under -> max 0.3, int (0.3 + 0.1) Ts,
+    # and it is one violating step, not two.
+    y = np.zeros((5, 2))
+    y[2] = [1.3, -1.1]
+    row = run_metrics(make_traj(y, np.zeros((5, 2)), ymin=-1, ymax=1))
+    assert row["max_viol_y"] == pytest.approx(0.3)
+    assert row["int_viol_y"] == pytest.approx(0.4 * TS)
+    assert row["viol_steps_y"] == 1
+    assert row["max_viol_u"] == 0.0 and row["viol_steps_u"] == 0
+
+
+def test_timing() -> None:
+    # Hand derivation: [1, 2, 3, 4] us -> median 2.5, max 4; p95 by linear interpolation
+    # = 3 + 0.85 = 3.85; total 10 us = 1e-5 s; with total_s = 1e-4 s -> 10 %.
+    ns = np.array([1000, 2000, 3000, 4000], dtype=np.int64)
+    stats = timing_stats(ns)
+    assert stats["median_us"] == pytest.approx(2.5)
+    assert stats["p95_us"] == pytest.approx(3.85)
+    assert stats["p99_us"] == pytest.approx(3.97)
+    assert stats["max_us"] == pytest.approx(4.0)
+    assert stats["total_s"] == pytest.approx(1e-5)
+    row = run_metrics(make_traj(np.zeros(4), np.zeros(4), step_ns=ns, total_s=1e-4))
+    assert row["step_us_median"] == pytest.approx(2.5)
+    assert row["step_us_p95"] == pytest.approx(3.85)
+    assert row["step_us_max"] == pytest.approx(4.0)
+    assert row["compute_s"] == pytest.approx(1e-5)
+    assert row["total_s"] == 1e-4
+    assert row["compute_pct"] == pytest.approx(10.0)
+
+
+def test_empty_trajectory_full_row() -> None:
+    # Convention (run_metrics docstring): diverged at step 0 -> tracking/timing NaN,
+    # violations 0, steps 0; keys are the CSV contract for nr = nu = 1.
+    traj = make_traj(
+        np.zeros((0, 1)),
+        np.zeros((0, 1)),
+        u=np.zeros((0, 1)),
+        total_s=0.01,
+        steps_requested=50,
+        run_status="diverged",
+        diverged_step=0,
+    )
+    row = run_metrics(traj)
+    assert list(row) == ROW_KEYS_1X1
+    assert row["status"] == "diverged"
+    assert (row["steps"], row["steps_requested"], row["diverged_step"]) == (0, 50, 0)
+    for key in ("iae_y1", "ise_y1", "overshoot_pct_y1", "settling_s_y1", "sn_min", "sn_max"):
+        assert math.isnan(row[key]), key
+    for key in ("step_us_median", "step_us_p95", "step_us_max", "compute_s", "compute_pct"):
+        assert math.isnan(row[key]), key
+    for key in ("max_viol_y", "int_viol_y", "max_viol_u", "int_viol_u"):
+        assert row[key] == 0.0, key
+    assert row["viol_steps_y"] == 0 and row["viol_steps_u"] == 0
+    assert row["total_s"] == 0.01
+
+
+def test_row_keys_and_identity_fields() -> None:
+    # Contract: per-output keys grouped (iae, ise per output, then overshoot, settling).
+    row = run_metrics(make_traj(np.zeros((3, 2)), np.zeros((3, 2))))
+    keys = list(row)
+    assert keys[:9] == ROW_KEYS_1X1[:9]
+    assert keys[9:17] == [
+        "iae_y1",
+        "ise_y1",
+        "iae_y2",
+        "ise_y2",
+        "overshoot_pct_y1",
+        "settling_s_y1",
+        "overshoot_pct_y2",
+        "settling_s_y2",
+    ]
+    assert keys[17:] == ROW_KEYS_1X1[13:]
+    identity = (row["plant"], row["scenario"], row["controller"], row["solver"])
+    assert identity == ("p", "s", "c", "sv")
+    assert row["status"] == "ok" and row["diverged_step"] is None
+
+
+def test_sn_nan_entries_ignored() -> None:
+    # Hand derivation: finite entries 0.9, 0.4, 1.2 -> min 0.4, max 1.2; all NaN -> NaN.
+    sn = np.array([np.nan, 0.9, np.nan, 0.4, 1.2])
+    row = run_metrics(make_traj(np.zeros(5), np.zeros(5), sn=sn))
+    assert (row["sn_min"], row["sn_max"]) == (pytest.approx(0.4), pytest.approx(1.2))
+    row = run_metrics(make_traj(np.zeros(5), np.zeros(5), sn=np.full(5, np.nan)))
+    assert math.isnan(row["sn_min"]) and math.isnan(row["sn_max"])
