@@ -94,12 +94,10 @@ def reading_from_spec(spec: str | dict[str, object]) -> Reading:
     return replace(base, **overrides)
 
 
-def cost_function(plant: Plant, N: int) -> ca.Function:
-    """J(u~; x, w~, u_p, q, r) of eqs. 8-12 as a CasADi SX Function.
-
-    Written as the sum over the horizon with the model's recursion, not with
-    Phi/Psi, so differentiating it checks eq. 13 independently.
-    """
+def _cost_expression(plant: Plant, N: int) -> tuple[list[ca.SX], ca.SX]:
+    """Symbols [u~, x, w~, u_p, q, r] and J of eqs. 8-12, written as the sum over the
+    horizon with the model's recursion (not with Phi/Psi), so differentiating it checks
+    eq. 13 independently."""
     n, nu, nr = plant.n, plant.nu, plant.nr
     U = ca.SX.sym("u_tilde", N * nu)
     x = ca.SX.sym("x", n)
@@ -118,27 +116,25 @@ def cost_function(plant: Plant, N: int) -> ca.Function:
         move = u_i - previous
         J += ca.dot(q * error, error) + ca.dot(r * move, move)
         previous = u_i
-    return ca.Function(
-        "J", [U, x, W, u_p, q, r], [J], ["u_tilde", "x", "w_tilde", "u_p", "q", "r"], ["J"]
-    )
+    return [U, x, W, u_p, q, r], J
+
+
+def cost_function(plant: Plant, N: int) -> ca.Function:
+    """J(u~; x, w~, u_p, q, r) of eqs. 8-12 as a CasADi SX Function."""
+    symbols, J = _cost_expression(plant, N)
+    names = ["u_tilde", "x", "w_tilde", "u_p", "q", "r"]
+    return ca.Function("J", symbols, [J], names, ["J"])
 
 
 def qp_terms(plant: Plant, N: int) -> ca.Function:
     """(q, r) -> (H, F1, F2, F3) with J = 1/2 u~'H u~ + (F1 x + F2 w~ + F3 u_p)'u~ + const."""
-    J_fn = cost_function(plant, N)
-    U, x, W, u_p, q, r = (ca.SX.sym(s.name(), s.sparsity()) for s in J_fn.sx_in())
-    J = J_fn(U, x, W, u_p, q, r)
+    (U, x, W, u_p, q, r), J = _cost_expression(plant, N)
     H, gradient = ca.hessian(J, U)
     F1 = ca.jacobian(gradient, x)
     F2 = ca.jacobian(gradient, W)
     F3 = ca.jacobian(gradient, u_p)
-    return ca.Function(
-        "qp_terms",
-        [q, r],
-        [ca.densify(M) for M in (H, F1, F2, F3)],
-        ["q", "r"],
-        ["H", "F1", "F2", "F3"],
-    )
+    outputs = [ca.densify(M) for M in (H, F1, F2, F3)]
+    return ca.Function("qp_terms", [q, r], outputs, ["q", "r"], ["H", "F1", "F2", "F3"])
 
 
 def _distance(v: ca.SX, vmin: ca.SX, vmax: ca.SX, reading: Reading) -> ca.SX:

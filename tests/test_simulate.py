@@ -1,0 +1,100 @@
+"""Closed loop: S_N, the recorded weights, divergence handling, preview."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from reference import eq14_first_move
+from test_formulation import make_plant
+
+from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
+from mpcbench.formulations.relaxed import PAPER_LITERAL, READINGS
+from mpcbench.metrics import run_metrics
+from mpcbench.scenario import Scenario
+from mpcbench.simulate import simulate
+from mpcbench.study import load_study
+
+STUDIES = Path(__file__).resolve().parent.parent / "studies"
+
+
+def test_sn_equals_spectral_radius_of_the_closed_loop() -> None:
+    # Source: K_N = Pi_1 H^-1 F1 (eq. 23) rebuilt in numpy from the recorded q(k), r(k).
+    study = load_study(STUDIES / "paper_tape.toml")
+    plant, scenario = study.plant, study.scenarios[0]
+    traj = simulate(plant, scenario, RelaxedMPC(plant, 10, 3.7, READINGS["bounded"][0]))
+    assert traj.run_status == "ok" and traj.steps == 120
+    for k in range(0, traj.steps, 7):
+        _, K_N = eq14_first_move(
+            plant.A,
+            plant.B,
+            plant.C,
+            10,
+            traj.q[k],
+            traj.r[k],
+            traj.x[k],
+            np.zeros(20),
+            np.zeros(2),
+        )
+        sn = np.max(np.abs(np.linalg.eigvals(plant.A - plant.B @ K_N)))
+        assert traj.sn[k] == pytest.approx(sn, rel=1e-6, abs=1e-12)
+
+
+def test_recorded_inputs_are_eq14_with_the_recorded_weights() -> None:
+    # The relaxed law is eq. 14 with its own weights; rebuild u(k) from q(k), r(k), x(k), u(k-1).
+    study = load_study(STUDIES / "paper_jet.toml")
+    plant, scenario = study.plant, study.scenarios[0]
+    reading = replace(READINGS["exp-times-c"][0])
+    traj = simulate(plant, scenario, RelaxedMPC(plant, 20, 4.5, reading))
+    for k in range(1, 60, 5):
+        if traj.status[k] != "ok":
+            continue
+        w_tilde = np.tile(traj.w[k], 20)
+        u, _ = eq14_first_move(
+            plant.A, plant.B, plant.C, 20, traj.q[k], traj.r[k], traj.x[k], w_tilde, traj.u[k - 1]
+        )
+        np.testing.assert_allclose(traj.u[k], u, rtol=1e-6, atol=1e-9)
+
+
+def one_state_plant():
+    return make_plant(np.array([[0.9]]), np.array([[0.1]]), np.array([[1.0]]))
+
+
+def test_overflowing_weights_stop_the_run_cleanly() -> None:
+    # The reference needs u = 1 in steady state but u <= 0.5: clipped twice at umax, the
+    # literal distance of u^ = 2 umax - umax to umax is 0 -> c = inf -> 'diverged'.
+    plant = one_state_plant()
+    scenario = Scenario.from_changes(
+        "unreachable",
+        plant,
+        3.0,
+        [(0.0, [1.0])],
+        [(0.0, {"ymin": [-2.0], "ymax": [2.0], "umin": [-0.5], "umax": [0.5]})],
+    )
+    reading = replace(PAPER_LITERAL, q_form="exp-times-c", saturate_input=True)
+    traj = simulate(plant, scenario, RelaxedMPC(plant, 5, 1.0, reading))
+    assert traj.run_status == "diverged"
+    assert traj.diverged_step is not None and traj.steps == traj.diverged_step < scenario.steps
+    row = run_metrics(traj)
+    assert row["status"] == "diverged" and row["diverged_step"] == traj.diverged_step
+    numeric = [v for v in row.values() if isinstance(v, float)]
+    assert not any(np.isnan(v) for v in numeric)  # no NaN; settling may be inf (not settled)
+
+
+def test_preview_sees_the_next_reference_step() -> None:
+    # With preview the law moves before a scheduled step; without it, it cannot.
+    plant = one_state_plant()
+    scenario = Scenario.from_changes(
+        "step",
+        plant,
+        20.0,
+        [(0.0, [0.0]), (10.0, [1.0])],  # Ts = 1 s
+        [(0.0, {"ymin": [-5.0], "ymax": [5.0], "umin": [-5.0], "umax": [5.0]})],
+    )
+    blind = simulate(plant, scenario, ConstantWeightMPC(plant, 5, [10.0], [1.0]))
+    seeing = simulate(plant, scenario, ConstantWeightMPC(plant, 5, [10.0], [1.0], preview=True))
+    before = slice(0, 10)
+    assert np.all(blind.u[before] == 0.0)
+    assert seeing.u[9, 0] > 0.0
