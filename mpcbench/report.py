@@ -75,6 +75,16 @@ def write_results(study: Study, results: list[RunResult], out_dir: Path) -> Path
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     staging = out_dir.parent / f".{out_dir.name}.tmp"
     shutil.rmtree(staging, ignore_errors=True)
+    try:
+        _write_all(study, results, staging)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    _swap_into_place(staging, out_dir)
+    return out_dir
+
+
+def _write_all(study: Study, results: list[RunResult], staging: Path) -> None:
     (staging / "trajectories").mkdir(parents=True)
     metrics = metrics_frame(results)
     metrics.to_csv(staging / "metrics.csv", index=False)
@@ -86,8 +96,6 @@ def write_results(study: Study, results: list[RunResult], out_dir: Path) -> Path
     (staging / "summary.md").write_text(summary_markdown(study, metrics))
     (staging / "manifest.json").write_text(json.dumps(manifest(study, results), indent=2) + "\n")
     _figures(results, staging / "figures")
-    _swap_into_place(staging, out_dir)
-    return out_dir
 
 
 def metrics_frame(results: list[RunResult]) -> pd.DataFrame:

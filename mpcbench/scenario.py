@@ -54,7 +54,7 @@ class Scenario:
         horizon = steps + 1  # w(steps) is the last preview value; later ones hold it
         w = np.empty((horizon, plant.nr))
         ref_changes = []
-        for i, (t, value) in enumerate(_sorted_from_zero(reference, f"{where}: reference")):
+        for i, t, value in _sorted_from_zero(reference, f"{where}: reference"):
             k = _step_index(t, plant.Ts, f"{where}: reference[{i}].t")
             vec = as_vector(value, f"{where}: reference[{i}].w", plant.nr)
             w[k:] = vec
@@ -62,12 +62,12 @@ class Scenario:
         sizes = {"ymin": plant.nr, "ymax": plant.nr, "umin": plant.nu, "umax": plant.nu}
         schedule = {key: np.full((horizon, size), np.nan) for key, size in sizes.items()}
         bound_changes = []
-        for i, (t, entry) in enumerate(_sorted_from_zero(bounds, f"{where}: bounds")):
+        for i, t, entry in _sorted_from_zero(bounds, f"{where}: bounds"):
             k = _step_index(t, plant.Ts, f"{where}: bounds[{i}].t")
             unknown = set(entry) - set(sizes)
             if unknown:
                 raise InputError(f"{where}: bounds[{i}] has unknown fields {sorted(unknown)}")
-            if i == 0 and set(entry) != set(sizes):
+            if t == 0.0 and set(entry) != set(sizes):
                 raise InputError(f"{where}: bounds[0] (t = 0) must give all of {sorted(sizes)}")
             change = {}
             for key, value in entry.items():
@@ -137,11 +137,15 @@ def _step_index(t: object, Ts: float, field_name: str) -> int:
 
 def _sorted_from_zero(
     entries: list[tuple[float, object]], field_name: str
-) -> list[tuple[float, object]]:
-    ordered = sorted(entries, key=lambda e: float(e[0]))
-    if float(ordered[0][0]) != 0.0:
-        raise InputError(f"{field_name}: the first entry must be at t = 0, got t = {ordered[0][0]}")
-    times = [float(e[0]) for e in ordered]
+) -> list[tuple[int, float, object]]:
+    """Entries as (position in the file, t, value), sorted by t."""
+    for i, (t, _) in enumerate(entries):
+        if isinstance(t, bool) or not isinstance(t, int | float):
+            raise InputError(f"{field_name}[{i}].t: expected a time in seconds, got {t!r}")
+    ordered = sorted(((i, float(t), v) for i, (t, v) in enumerate(entries)), key=lambda e: e[1])
+    if ordered[0][1] != 0.0:
+        raise InputError(f"{field_name}: the first entry must be at t = 0, got t = {ordered[0][1]}")
+    times = [e[1] for e in ordered]
     if len(set(times)) != len(times):
         raise InputError(f"{field_name}: two entries at the same time")
     return ordered

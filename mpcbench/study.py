@@ -4,11 +4,12 @@
     plant = "tape_transport"            # bundled name, a .py file, or an inline table
     paper = "tape"                      # optional: key of mpcbench.paper.PAPER_CASES
     [[controllers]]
-    type = "relaxed"                    # or "unconstrained" (constant q, r)
+    type = "relaxed"                    # or "unconstrained" (constant q, r, optional preview)
     name = "relaxed"                    # optional label, defaults to type
     N = 10
     alpha = 3.7
-    reading = "bounded"                 # a name from READINGS, or {base = ..., field = ...}
+    reading = "bounded"                 # from READINGS, or {base = ..., field = ...};
+                                        # default "paper-literal"
     [[scenarios]]
     name = "fig2"
     duration_s = 12.0
@@ -23,6 +24,7 @@ by zero-order hold), and optional `name`, `*_names`, `*_units`.
 from __future__ import annotations
 
 import hashlib
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +38,7 @@ from mpcbench.paper import PAPER_CASES
 from mpcbench.scenario import Scenario
 
 CONTROLLER_TYPES = ("relaxed", "unconstrained")
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
 
 
 @dataclass(frozen=True)
@@ -87,8 +90,8 @@ def load_study(path: Path) -> Study:
         raise InputError(f"study file {path} does not exist")
     raw = path.read_bytes()
     try:
-        data = tomllib.loads(raw.decode())
-    except tomllib.TOMLDecodeError as exc:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise InputError(f"study file {path}: not valid TOML: {exc}") from exc
     return study_from_dict(data, source=path, sha256=hashlib.sha256(raw).hexdigest())
 
@@ -100,9 +103,7 @@ def study_from_dict(data: dict[str, Any], source: Path | None = None, sha256: st
         raise InputError(
             f"study: unknown fields {sorted(unknown)}; expected some of {sorted(known)}"
         )
-    name = _required(data, "name", "study")
-    if not isinstance(name, str) or not name or "/" in name:
-        raise InputError(f"study.name: expected a non-empty string without '/', got {name!r}")
+    name = _check_name(_required(data, "name", "study"), "study.name")
     base_dir = source.parent if source else Path.cwd()
     plant = _plant(_required(data, "plant", "study"), base_dir)
     paper = data.get("paper")
@@ -110,9 +111,12 @@ def study_from_dict(data: dict[str, Any], source: Path | None = None, sha256: st
         raise InputError(f"study.paper: expected one of {sorted(PAPER_CASES)}, got {paper!r}")
     controllers = tuple(_controller(c, i) for i, c in enumerate(_table_list(data, "controllers")))
     _unique([c.name for c in controllers], "controllers[].name")
-    for spec in controllers:
-        spec.build(plant)  # validate settings now, not in the middle of a study
-    scenarios = tuple(_scenario(s, i, plant) for i, s in enumerate(_table_list(data, "scenarios")))
+    for i, spec in enumerate(controllers):
+        _as_input_error(f"controllers[{i}] ({spec.name})", spec.build, plant)  # fail before running
+    scenarios = tuple(
+        _as_input_error(f"scenarios[{i}]", _scenario, s, i, plant)
+        for i, s in enumerate(_table_list(data, "scenarios"))
+    )
     _unique([s.name for s in scenarios], "scenarios[].name")
     warnings = tuple(w for s in scenarios for w in s.reachability_warnings(plant))
     return Study(
@@ -128,21 +132,41 @@ def study_from_dict(data: dict[str, Any], source: Path | None = None, sha256: st
     )
 
 
+def _as_input_error(where: str, function: Any, *args: Any) -> Any:
+    """Call `function`; a TypeError or ValueError from a wrongly typed value becomes an
+    InputError naming `where`."""
+    try:
+        return function(*args)
+    except InputError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{where}: a value has the wrong type or form ({exc})") from exc
+
+
+def _check_name(name: object, field_name: str) -> str:
+    """Names become parts of file names: letters, digits and . + - _ only, no '__'."""
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or "__" in name:
+        raise InputError(
+            f"{field_name}: expected a name of letters, digits and . + - _ (no '__'), got {name!r}"
+        )
+    return name
+
+
 def _plant(spec: Any, base_dir: Path) -> Plant:
-    from plants import BUNDLED, get_plant
+    from plants import get_plant
 
     if isinstance(spec, str):
-        if spec in BUNDLED:
+        if not spec.endswith(".py"):
             return get_plant(spec)
         path = Path(spec) if Path(spec).is_absolute() else base_dir / spec
         return get_plant(str(path))
     if not isinstance(spec, dict):
         raise InputError("study.plant: expected a plant name, a .py path or a table of matrices")
-    return _inline_plant(spec)
+    return _as_input_error("study.plant", _inline_plant, spec)
 
 
 def _inline_plant(spec: dict[str, Any]) -> Plant:
-    name = str(spec.get("name", "user_plant"))
+    name = _check_name(spec.get("name", "user_plant"), "study.plant.name")
     if "Ts" not in spec:
         raise InputError("study.plant.Ts: missing sampling time in seconds")
     Ts = float(spec["Ts"])
@@ -177,7 +201,8 @@ def _controller(spec: dict[str, Any], index: int) -> ControllerSpec:
     if unknown:
         raise InputError(f"{where}: unknown fields {sorted(unknown)} for type {kind!r}")
     settings = {k: v for k, v in spec.items() if k not in ("type", "name")}
-    return ControllerSpec(name=str(spec.get("name", kind)), type=kind, settings=settings)
+    name = _check_name(spec.get("name", kind), f"{where}.name")
+    return ControllerSpec(name=name, type=kind, settings=settings)
 
 
 def _scenario(spec: dict[str, Any], index: int, plant: Plant) -> Scenario:
@@ -190,6 +215,9 @@ def _scenario(spec: dict[str, Any], index: int, plant: Plant) -> Scenario:
         )
     for key in ("name", "duration_s", "reference", "bounds"):
         _required(spec, key, where)
+    _check_name(spec["name"], f"{where}.name")
+    for key in ("reference", "bounds"):
+        _table_list(spec, key, where)
     reference = [
         (_required(e, "t", f"{where}.reference[]"), _required(e, "w", f"{where}.reference[]"))
         for e in spec["reference"]
@@ -211,7 +239,7 @@ def _scenario(spec: dict[str, Any], index: int, plant: Plant) -> Scenario:
 
 def _horizon(settings: dict[str, Any], name: str) -> int:
     N = _setting(settings, "N", name)
-    if not isinstance(N, int) or N < 1:
+    if isinstance(N, bool) or not isinstance(N, int) or N < 1:
         raise InputError(f"controller {name}.N: expected a positive integer horizon, got {N!r}")
     return N
 
@@ -228,10 +256,10 @@ def _required(table: dict[str, Any], key: str, where: str) -> Any:
     return table[key]
 
 
-def _table_list(data: dict[str, Any], key: str) -> list[dict[str, Any]]:
+def _table_list(data: dict[str, Any], key: str, where: str = "study") -> list[dict[str, Any]]:
     value = data.get(key)
     if not isinstance(value, list) or not value or not all(isinstance(v, dict) for v in value):
-        raise InputError(f"study.{key}: expected a non-empty array of tables ([[{key}]])")
+        raise InputError(f"{where}.{key}: expected a non-empty array of tables")
     return value
 
 

@@ -83,6 +83,8 @@ def reading_from_spec(spec: str | dict[str, object]) -> Reading:
         if spec not in READINGS:
             raise InputError(f"reading: unknown reading {spec!r}; expected one of {list(READINGS)}")
         return READINGS[spec][0]
+    if not isinstance(spec, dict):
+        raise InputError(f"reading: expected a reading name or a table, got {spec!r}")
     overrides = dict(spec)
     base = reading_from_spec(str(overrides.pop("base", "paper-literal")))
     known = {f.name for f in fields(Reading)}
