@@ -15,7 +15,7 @@ from mpcbench.scenario import Scenario
 
 DIVERGENCE_FACTOR = 1e3
 """A run is 'diverged' once |y| exceeds this factor times the scenario's scale
-(the largest of 1, |w| and the finite output bounds), or anything goes non-finite."""
+(the largest of 1, |w| and the output bounds), or anything goes non-finite."""
 
 
 @dataclass
@@ -155,9 +155,6 @@ def simulate(
 
 
 def _scale(scenario: Scenario, K: int) -> float:
-    values = [1.0, float(np.max(np.abs(scenario.reference[:K])))]
-    for bound in (scenario.ymin[:K], scenario.ymax[:K]):
-        finite = np.abs(bound[np.isfinite(bound)])
-        if finite.size:
-            values.append(float(finite.max()))
-    return max(values)
+    """Largest of 1, |w| and |output bounds| over the run (bounds are finite by validation)."""
+    magnitudes = [np.abs(a[:K]).max() for a in (scenario.reference, scenario.ymin, scenario.ymax)]
+    return float(max(1.0, *magnitudes))

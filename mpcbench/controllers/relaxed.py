@@ -35,20 +35,35 @@ class _QuadraticLaw:
     def reset(self, x0: np.ndarray, u0: np.ndarray) -> None:
         self.u_prev = np.array(u0, dtype=float)
 
+    def _assemble(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """H, F1 and -F2 / 2 of eq. 13 for diagonal weights q, r (the weight-dependent part)."""
+        pr = self.prediction
+        CPsi_T_Q = self._CPsi_T * np.tile(q, self.N)
+        H = 2.0 * (CPsi_T_Q @ pr.CPsi + (self._D_T * np.tile(r, self.N)) @ pr.D)
+        return H, 2.0 * CPsi_T_Q @ pr.CPhi, CPsi_T_Q
+
+    def _gradient(
+        self,
+        x: np.ndarray,
+        w_tilde: np.ndarray,
+        r: np.ndarray,
+        F1: np.ndarray,
+        CPsi_T_Q: np.ndarray,
+    ) -> np.ndarray:
+        """f = F1 x + F2 w~ + F3 u_p."""
+        f = F1 @ x - 2.0 * CPsi_T_Q @ w_tilde.reshape(-1)
+        f[: self.plant.nu] -= 2.0 * r * self.u_prev
+        return f
+
     def _solve(
         self, x: np.ndarray, w_tilde: np.ndarray, q: np.ndarray, r: np.ndarray
     ) -> StepResult:
-        nu, N, pr = self.plant.nu, self.N, self.prediction
-        Qb = np.tile(q, N)
-        Rb = np.tile(r, N)
-        CPsi_T_Q = self._CPsi_T * Qb
-        H = 2.0 * (CPsi_T_Q @ pr.CPsi + (self._D_T * Rb) @ pr.D)
-        F1 = 2.0 * CPsi_T_Q @ pr.CPhi
-        f = F1 @ x - 2.0 * CPsi_T_Q @ w_tilde.reshape(-1)
-        f[:nu] -= 2.0 * r * self.u_prev
+        H, F1, CPsi_T_Q = self._assemble(q, r)
+        f = self._gradient(x, w_tilde, r, F1, CPsi_T_Q)
         if not (np.all(np.isfinite(H)) and np.all(np.isfinite(f))):
             return StepResult(self.u_prev.copy(), "diverged", q=q, r=r, message="non-finite H or f")
         rhs = np.column_stack([f, F1])
+        nu = self.plant.nu
         try:
             factor = scipy.linalg.cho_factor(H, check_finite=False)
             solution, status = scipy.linalg.cho_solve(factor, rhs, check_finite=False), "ok"
@@ -73,11 +88,16 @@ class ConstantWeightMPC(_QuadraticLaw):
             raise InputError(
                 "controller.q, controller.r: expected q >= 0 and r > 0 (H positive definite)"
             )
+        # Constant weights: H, F1 and the factorisation do not change, so build them once.
+        H, self._F1, self._CPsi_T_Q = self._assemble(self.q, self.r)
+        self._factor = scipy.linalg.cho_factor(H)
+        self._K_N = scipy.linalg.cho_solve(self._factor, self._F1)[: plant.nu]
 
     def step(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> StepResult:
-        result = self._solve(x, w_tilde, self.q, self.r)
-        self.u_prev = result.u
-        return result
+        f = self._gradient(x, w_tilde, self.r, self._F1, self._CPsi_T_Q)
+        u = -scipy.linalg.cho_solve(self._factor, f, check_finite=False)[: self.plant.nu]
+        self.u_prev = u
+        return StepResult(u, "ok", K_N=self._K_N, q=self.q, r=self.r)
 
     def parameters(self) -> dict[str, object]:
         return {
