@@ -209,12 +209,15 @@ def run_metrics(traj: Trajectory) -> dict[str, object]:
     """One flat row of metrics for `traj`, keys in the CSV column order.
 
     Keys: plant, scenario, controller, solver, status, steps, steps_requested,
-    diverged_step, ill_conditioned_steps (steps solved by least squares);
+    diverged_step, ill_conditioned_steps (steps solved by least squares),
+    failed_steps (constrained MPC: fallback input applied), inaccurate_steps (answer
+    applied although its residual check failed);
     iae_y<i>, ise_y<i> per output; overshoot_pct_y<i>, settling_s_y<i>
     per output (max over that output's steps; 0.0 when it has none, settling inf
     when a step never settles); max_viol_y, int_viol_y, max_viol_u, int_viol_u,
     viol_steps_y, viol_steps_u; sn_min, sn_max; step_us_median, step_us_p95,
-    step_us_max, compute_s, total_s, compute_pct.
+    step_us_max, compute_s, total_s, compute_pct; solve_us_median, solve_us_p95,
+    iterations_max, primal_residual_max (constrained MPC only, else NaN).
 
     An empty trajectory (diverged at step 0) still gives the full row so the CSV
     keeps its columns: tracking and timing metrics NaN (total_s stays the measured
@@ -230,6 +233,8 @@ def run_metrics(traj: Trajectory) -> dict[str, object]:
         "steps_requested": int(traj.scenario.steps),
         "diverged_step": None if traj.diverged_step is None else int(traj.diverged_step),
         "ill_conditioned_steps": sum(s == "ill-conditioned" for s in traj.status),
+        "failed_steps": sum(s == "failed" for s in traj.status),
+        "inaccurate_steps": sum(s == "inaccurate" for s in traj.status),
     }
     return {
         **head,
@@ -238,4 +243,35 @@ def run_metrics(traj: Trajectory) -> dict[str, object]:
         **_constraints(traj),
         **_sn_range(traj.sn),
         **_timing(traj),
+        **_solver_stats(traj),
+    }
+
+
+def _solver_stats(traj: Trajectory) -> dict[str, object]:
+    """Backend figures of a constrained MPC run: the solve call alone (without the data
+    update and the residual checks), iterations and the largest recomputed primal
+    residual. NaN for laws without a QP solver."""
+
+    def column(key: str) -> np.ndarray:
+        values = traj.extras.get(key)
+        return np.asarray(values, dtype=float) if values is not None else np.array([])
+
+    solve_us, iterations, primal = (
+        column("solve_us"),
+        column("iterations"),
+        column("primal_residual"),
+    )
+    if not np.any(np.isfinite(solve_us)):
+        nan = math.nan
+        return {
+            "solve_us_median": nan,
+            "solve_us_p95": nan,
+            "iterations_max": nan,
+            "primal_residual_max": nan,
+        }
+    return {
+        "solve_us_median": float(np.nanmedian(solve_us)),
+        "solve_us_p95": float(np.nanpercentile(solve_us, 95)),
+        "iterations_max": float(np.nanmax(iterations)),
+        "primal_residual_max": float(np.nanmax(primal)),
     }

@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_info
 
+from mpcbench import solvers
 from mpcbench.paper import PAPER_CASES, PaperCase
 from mpcbench.run import RunResult
 from mpcbench.simulate import Trajectory
@@ -42,6 +43,7 @@ PACKAGES = (
     "clarabel",
     "daqp",
     "quadprog",
+    "numba",
 )
 
 
@@ -118,9 +120,16 @@ def _figures(results: list[RunResult], folder: Path) -> None:
     from mpcbench.figures import trajectory_figure
 
     folder.mkdir()
+    drawn: set[tuple[str, str]] = set()
     for result in results:
         if result.trajectory is not None:
             t = result.trajectory
+            # Backends of one constrained controller agree (tests/test_constrained.py):
+            # one figure per controller keeps results/ small; every trajectory CSV stays.
+            key = (result.scenario, result.controller.name)
+            if result.controller.solver is not None and key in drawn:
+                continue
+            drawn.add(key)
             name = f"{t.plant.name}__{result.scenario}__{result.controller.name}__{t.solver}.png"
             trajectory_figure(t, folder / name)
 
@@ -169,6 +178,7 @@ def _tracking_table(
         "S_N min",
         "S_N max",
         "ill-cond. steps",
+        "failed / inaccurate steps",
     ]
     lines = [
         f"### Tracking, constraints and stability: scenario `{scenario}`",
@@ -191,13 +201,14 @@ def _tracking_table(
             _fmt(row.get("sn_min")),
             _fmt(row.get("sn_max")),
             _fmt(row.get("ill_conditioned_steps")),
+            f"{_fmt(row.get('failed_steps'))}/{_fmt(row.get('inaccurate_steps'))}",
         ]
         lines.append("| " + " | ".join(map(str, cells)) + " |")
     if paper is not None:
         cells = ["**paper** (reported)", "MATLAB", "-"]
         for i in range(nr):
             cells += ["-", paper.overshoot_pct[i], _fmt(paper.settling_s[i])]
-        cells += ["-", "-", "-", _fmt(paper.sn_range[0]), _fmt(paper.sn_range[1]), "-"]
+        cells += ["-", "-", "-", _fmt(paper.sn_range[0]), _fmt(paper.sn_range[1]), "-", "-"]
         lines.append("| " + " | ".join(cells) + " |")
         lines += [
             "",
@@ -224,6 +235,8 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
         "step median us",
         "step p95 us",
         "step max us",
+        "solve median us",
+        "iterations max",
     ]
     lines = [
         f"### Execution time (as the paper's Tables 2/3): scenario `{scenario}`",
@@ -242,6 +255,8 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
             _fmt(row.get("step_us_median")),
             _fmt(row.get("step_us_p95")),
             _fmt(row.get("step_us_max")),
+            _fmt(row.get("solve_us_median")),
+            _fmt(row.get("iterations_max")),
         ]
         lines.append("| " + " | ".join(map(str, cells)) + " |")
     if paper is not None:
@@ -256,14 +271,19 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
                 _fmt(timing.compute_s / timing.steps * 1e6),
                 "-",
                 "-",
+                "-",
+                "-",
             ]
             lines.append("| " + " | ".join(cells) + " |")
     lines += [
         "",
         "Our total is the closed-loop wall time (plant update, logging, S_N eigenvalues and "
         "controller); the paper's total is its MATLAB script's. Paper rows are MATLAB 2019 "
-        "figures, "
-        "not runs of ours; their per-step median column is total/steps.",
+        "figures, not runs of ours; their per-step median column is computing u / steps. "
+        "For constrained MPC the step time is the whole controller call (QP data from "
+        "CasADi, the solver, the residual checks); 'solve median' is the backend's solve "
+        "call alone. S_N of constrained MPC is that of its unconstrained gain (Wang: on "
+        "the augmented model).",
     ]
     return lines + [""]
 
@@ -299,6 +319,7 @@ def manifest(study: Study, results: list[RunResult]) -> dict[str, object]:
             },
         },
         "packages": _versions(),
+        "qp_backends": {"installed": solvers.installed(), "missing": solvers.missing()},
         "timing": {
             "clock": "time.perf_counter_ns around the controller call",
             "gc": "disabled in the loop",
@@ -323,6 +344,7 @@ def manifest(study: Study, results: list[RunResult]) -> dict[str, object]:
             {
                 "scenario": r.scenario,
                 "controller": r.controller.name,
+                "solver": r.row.get("solver"),
                 "parameters": r.parameters,
                 "status": r.row.get("status"),
                 "error": r.error or None,

@@ -26,8 +26,9 @@ def run_study(study: Study, log: bool = True) -> list[RunResult]:
     for scenario in study.scenarios:
         for spec in study.controllers:
             if log:
+                label = f"{spec.name} / {spec.solver}" if spec.solver else spec.name
                 print(
-                    f"  {study.name}: {scenario.name} / {spec.name} ...",
+                    f"  {study.name}: {scenario.name} / {label} ...",
                     end="",
                     flush=True,
                     file=sys.stderr,
@@ -52,7 +53,7 @@ def _run_one(study: Study, scenario_name: str, spec: ControllerSpec) -> RunResul
             "plant": study.plant.name,
             "scenario": scenario.name,
             "controller": spec.name,
-            "solver": "?",
+            "solver": spec.solver or "closed-form",
             "status": "error",
             "steps": 0,
             "steps_requested": scenario.steps,

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from mpcbench.controllers.base import Bounds, Controller
+from mpcbench.controllers.base import Bounds, Controller, StepResult
 from mpcbench.model import Plant
 from mpcbench.scenario import Scenario
 
@@ -24,7 +24,8 @@ class Trajectory:
 
     Row k holds x(k), y(k) = C x(k), the reference w(k) and bounds active at k, the
     input u(k) applied on [t_k, t_k + Ts), the weights the law used, S_N of eq. 23,
-    and the controller's wall time. A run that diverged stops at the failing step:
+    and the controller's wall time; `extras` holds per-step diagnostics the controller
+    reported (iterations, residuals, solve time). A run that diverged stops at the failing step:
     rows cover 0..diverged_step - 1 only, so no NaN reaches a metric.
     """
 
@@ -89,7 +90,13 @@ def simulate(
     scale = _scale(scenario, K)
     run_status, diverged_step, message = "ok", None, ""
 
-    controller.reset(scenario.x0, scenario.u0)
+    diagnostics: dict[str, np.ndarray] = {}
+    controller.reset(
+        scenario.x0,
+        scenario.u0,
+        scenario.preview(0, controller.N, controller.preview),
+        _bounds(scenario, 0),
+    )
     x = scenario.x0.copy()
     gc_was_enabled = gc.isenabled()
     loop_start = time.perf_counter_ns()
@@ -102,9 +109,7 @@ def simulate(
                     run_status, diverged_step = "diverged", k
                     message = f"output left {DIVERGENCE_FACTOR:g} x the scenario scale at step {k}"
                     break
-                bounds = Bounds(
-                    scenario.ymin[k], scenario.ymax[k], scenario.umin[k], scenario.umax[k]
-                )
+                bounds = _bounds(scenario, k)
                 w_tilde = scenario.preview(k, controller.N, controller.preview)
                 start = time.perf_counter_ns()
                 result = controller.step(x, w_tilde, bounds)
@@ -117,10 +122,12 @@ def simulate(
                 if result.q is not None:
                     has_weights = True
                     q_log[k], r_log[k] = result.q, result.r
-                sn[k] = (
-                    np.nan if result.K_N is None else spectral_radius(plant.A, plant.B, result.K_N)
-                )
+                sn[k] = _stability_indicator(plant, result)
+                for key, value in result.diagnostics.items():
+                    diagnostics.setdefault(key, np.full(K, np.nan))[k] = value
                 status.append(result.status)
+                if result.status != "ok" and result.message and not message:
+                    message = f"first {result.status} step {k}: {result.message}"
                 x = true_plant.A @ x + true_plant.B @ result.u
         finally:
             if gc_was_enabled:
@@ -151,7 +158,21 @@ def simulate(
         run_status=run_status,
         diverged_step=diverged_step,
         message=message,
+        extras={key: values[rows] for key, values in diagnostics.items()},
     )
+
+
+def _bounds(scenario: Scenario, k: int) -> Bounds:
+    return Bounds(scenario.ymin[k], scenario.ymax[k], scenario.umin[k], scenario.umax[k])
+
+
+def _stability_indicator(plant: Plant, result: StepResult) -> float:
+    """S_N of eq. 23: from the law's closed-loop matrix when it gives one, else A - B K_N."""
+    if result.closed_loop is not None:
+        return float(np.max(np.abs(np.linalg.eigvals(result.closed_loop))))
+    if result.K_N is None:
+        return np.nan
+    return spectral_radius(plant.A, plant.B, result.K_N)
 
 
 def _scale(scenario: Scenario, K: int) -> float:

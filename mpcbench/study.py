@@ -10,12 +10,31 @@
     alpha = 3.7
     reading = "bounded"                 # from READINGS, or {base = ..., field = ...};
                                         # default "paper-literal"
+    [[controllers]]
+    type = "alamir"                     # constrained MPC: "alamir" (condensed),
+                                        # "alamir-sparse" (multi-stage, for HPIPM), "wang"
+    N = 10
+    q = [10.0, 100.0]                   # constant diagonal Q and R
+    r = [1.0, 1.0]
+    solvers = "installed"               # or a list such as ["osqp", "quadprog"]; one run each
+    warm_start = true                   # default true
+    fallback = "shifted-plan"           # or "hold": input applied when a solve fails
+    on_inaccurate = "fallback"          # or "apply" the unchecked answer (Wang's book)
+    preview = false                     # future references over the horizon
+    soft_outputs = false                # alamir*: slack output bounds (slack_l1, slack_l2)
+    Nc = 10                             # wang: control horizon (default N); dumin, dumax
+    [controllers.solver_options.osqp]   # a backend's own options (tolerances, limits)
+    eps_abs = 1e-9
     [[scenarios]]
     name = "fig2"
     duration_s = 12.0
     reference = [{t = 0.0, w = [0.0, 0.0]}, {t = 0.5, w = [1.0, 0.05]}]
     bounds = [{t = 0.0, ymin = [...], ymax = [...], umin = [...], umax = [...]},
               {t = 6.0, umax = [...]}]
+
+`solvers = "installed"` runs every installed backend that suits the formulation
+(HPIPM only for "alamir-sparse", which is only for HPIPM); a missing backend is then
+skipped with a warning, while one named explicitly must be installed.
 
 An inline plant table gives `A, B, C, Ts` (discrete) or `Ac, Bc, Cc, Ts` (discretised
 by zero-order hold), and optional `name`, `*_names`, `*_units`.
@@ -30,27 +49,58 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mpcbench import solvers
 from mpcbench.controllers.base import Controller
+from mpcbench.controllers.constrained import ConstrainedMPC
 from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
+from mpcbench.formulations.qp import QPFormulation
 from mpcbench.formulations.relaxed import reading_from_spec
 from mpcbench.model import InputError, Plant, as_matrix
 from mpcbench.paper import PAPER_CASES
 from mpcbench.scenario import Scenario
 
-CONTROLLER_TYPES = ("relaxed", "unconstrained")
+CONSTRAINED_TYPES = ("alamir", "alamir-sparse", "wang")
+CONTROLLER_TYPES = ("relaxed", "unconstrained", *CONSTRAINED_TYPES)
+COMMON_FIELDS = {"type", "name", "N"}
+TYPE_FIELDS = {
+    "relaxed": {"alpha", "reading"},
+    "unconstrained": {"q", "r", "preview"},
+}
+CONSTRAINED_FIELDS = {
+    "q",
+    "r",
+    "preview",
+    "solvers",
+    "warm_start",
+    "fallback",
+    "on_inaccurate",
+    "solver_options",
+}
+SOFT_FIELDS = {"soft_outputs", "slack_l1", "slack_l2"}
+TYPE_FIELDS |= {
+    "alamir": CONSTRAINED_FIELDS | SOFT_FIELDS,
+    "alamir-sparse": CONSTRAINED_FIELDS | SOFT_FIELDS,
+    "wang": CONSTRAINED_FIELDS | {"Nc", "dumin", "dumax"},
+}
+SPARSE_ONLY_BACKENDS = ("hpipm",)
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
 
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """A controller as the study file gives it; `build` makes a fresh instance per run."""
+    """A controller as the study file gives it; `build` makes a fresh instance per run.
+
+    A constrained controller is one spec per backend (`solver` set)."""
 
     name: str
     type: str
     settings: dict[str, Any]
+    solver: str | None = None
 
     def build(self, plant: Plant) -> Controller:
         s = self.settings
+        if self.type in CONSTRAINED_TYPES:
+            return _constrained(self, plant)
         if self.type == "relaxed":
             controller: Controller = RelaxedMPC(
                 plant,
@@ -109,16 +159,19 @@ def study_from_dict(data: dict[str, Any], source: Path | None = None, sha256: st
     paper = data.get("paper")
     if paper is not None and paper not in PAPER_CASES:
         raise InputError(f"study.paper: expected one of {sorted(PAPER_CASES)}, got {paper!r}")
-    controllers = tuple(_controller(c, i) for i, c in enumerate(_table_list(data, "controllers")))
-    _unique([c.name for c in controllers], "controllers[].name")
-    for i, spec in enumerate(controllers):
-        _as_input_error(f"controllers[{i}] ({spec.name})", spec.build, plant)  # fail before running
+    expanded = [_controllers(c, i) for i, c in enumerate(_table_list(data, "controllers"))]
+    _unique([specs[0].name for specs, _ in expanded], "controllers[].name")
+    controllers = tuple(spec for specs, _ in expanded for spec in specs)
+    solver_warnings = tuple(w for _, warnings in expanded for w in warnings)
+    for spec in controllers:
+        where = f"controllers ({spec.name}{', ' + spec.solver if spec.solver else ''})"
+        _as_input_error(where, spec.build, plant)  # fail before running
     scenarios = tuple(
         _as_input_error(f"scenarios[{i}]", _scenario, s, i, plant)
         for i, s in enumerate(_table_list(data, "scenarios"))
     )
     _unique([s.name for s in scenarios], "scenarios[].name")
-    warnings = tuple(w for s in scenarios for w in s.reachability_warnings(plant))
+    warnings = solver_warnings + tuple(w for s in scenarios for w in s.reachability_warnings(plant))
     return Study(
         name=name,
         description=str(data.get("description", "")),
@@ -189,20 +242,97 @@ def _inline_plant(spec: dict[str, Any]) -> Plant:
     return Plant(name=name, A=A, B=B, C=C, Ts=Ts, **meta)
 
 
-def _controller(spec: dict[str, Any], index: int) -> ControllerSpec:
+def _controllers(spec: dict[str, Any], index: int) -> tuple[list[ControllerSpec], list[str]]:
+    """The specs of one [[controllers]] table (one per backend) and skip warnings."""
     where = f"controllers[{index}]"
     kind = spec.get("type")
     if kind not in CONTROLLER_TYPES:
         raise InputError(f"{where}.type: expected one of {list(CONTROLLER_TYPES)}, got {kind!r}")
-    allowed = {"type", "name", "N"} | (
-        {"alpha", "reading"} if kind == "relaxed" else {"q", "r", "preview"}
-    )
-    unknown = set(spec) - allowed
+    unknown = set(spec) - COMMON_FIELDS - TYPE_FIELDS[kind]
     if unknown:
         raise InputError(f"{where}: unknown fields {sorted(unknown)} for type {kind!r}")
     settings = {k: v for k, v in spec.items() if k not in ("type", "name")}
     name = _check_name(spec.get("name", kind), f"{where}.name")
-    return ControllerSpec(name=name, type=kind, settings=settings)
+    if kind not in CONSTRAINED_TYPES:
+        return [ControllerSpec(name=name, type=kind, settings=settings)], []
+    names, warnings = _backend_names(settings.get("solvers", "installed"), kind, where)
+    options = settings.get("solver_options", {})
+    if not isinstance(options, dict) or not all(isinstance(v, dict) for v in options.values()):
+        raise InputError(f"{where}.solver_options: expected tables of options per solver")
+    unused = sorted(set(options) - set(names))
+    if unused:
+        raise InputError(f"{where}.solver_options: {unused} are not among the solvers {names}")
+    specs = [ControllerSpec(name=name, type=kind, settings=settings, solver=b) for b in names]
+    return specs, [f"controller {name}: {w}" for w in warnings]
+
+
+def _backend_names(value: Any, kind: str, where: str) -> tuple[list[str], list[str]]:
+    """Explicit names must be installed (SolverNotFound otherwise); "installed" takes the
+    backends that suit the formulation and reports the missing ones."""
+    if value == "installed":
+        suits = [
+            name
+            for name in solvers.REGISTRY
+            if (name in SPARSE_ONLY_BACKENDS) == (kind == "alamir-sparse")
+        ]
+        missing = solvers.missing()
+        names = [name for name in suits if name not in missing]
+        warnings = [
+            f"solver {n} skipped: not installed ({missing[n]})" for n in suits if n in missing
+        ]
+        if not names:
+            raise InputError(f"{where}.solvers: none of {suits} is installed")
+        return names, warnings
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise InputError(f'{where}.solvers: expected "installed" or a list of solver names')
+    _unique(value, f"{where}.solvers")
+    for name in value:
+        if not solvers.is_installed(name):
+            solvers.make_backend(name)  # raises SolverNotFound with the install hint
+    return list(value), []
+
+
+def _constrained(spec: ControllerSpec, plant: Plant) -> ConstrainedMPC:
+    s = dict(spec.settings)
+    assert spec.solver is not None
+    formulation = _formulation(spec.type, plant, _horizon(s, spec.name), s, spec.name)
+    if spec.solver in SPARSE_ONLY_BACKENDS and formulation.stages is None:
+        raise InputError(
+            f"controller {spec.name}: solver {spec.solver} needs the sparse multi-stage "
+            'formulation; use type = "alamir-sparse"'
+        )
+    warm_start = s.get("warm_start", True)
+    if not isinstance(warm_start, bool):
+        raise InputError(f"controller {spec.name}.warm_start: expected true or false")
+    options = s.get("solver_options", {}).get(spec.solver, {})
+    backend = solvers.make_backend(spec.solver, warm_start, options)
+    controller = ConstrainedMPC(
+        plant,
+        formulation,
+        backend,
+        preview=bool(s.get("preview", False)),
+        fallback=s.get("fallback", "shifted-plan"),
+        on_inaccurate=s.get("on_inaccurate", "fallback"),
+    )
+    controller.name = spec.name
+    return controller
+
+
+def _formulation(kind: str, plant: Plant, N: int, s: dict[str, Any], name: str) -> QPFormulation:
+    from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
+    from mpcbench.formulations.wang import WangSettings, wang_delta_u
+
+    q, r = _setting(s, "q", name), _setting(s, "r", name)
+    if kind == "wang":
+        extra = {k: s[k] for k in ("Nc", "dumin", "dumax") if k in s}
+        return wang_delta_u(plant, WangSettings.checked(plant, N, q, r, **extra))
+    soft = {k: s[k] for k in SOFT_FIELDS if k in s}
+    settings = AlamirSettings.checked(plant, N, q, r, **soft)
+    if kind == "alamir-sparse":
+        from mpcbench.formulations.alamir_sparse import alamir_sparse
+
+        return alamir_sparse(plant, settings)
+    return alamir_condensed(plant, settings)
 
 
 def _scenario(spec: dict[str, Any], index: int, plant: Plant) -> Scenario:

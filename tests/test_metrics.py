@@ -24,6 +24,8 @@ ROW_KEYS_1X1 = [
     "steps_requested",
     "diverged_step",
     "ill_conditioned_steps",
+    "failed_steps",
+    "inaccurate_steps",
     "iae_y1",
     "ise_y1",
     "overshoot_pct_y1",
@@ -42,6 +44,10 @@ ROW_KEYS_1X1 = [
     "compute_s",
     "total_s",
     "compute_pct",
+    "solve_us_median",
+    "solve_us_p95",
+    "iterations_max",
+    "primal_residual_max",
 ]
 
 
@@ -306,8 +312,8 @@ def test_row_keys_and_identity_fields() -> None:
     # Contract: per-output keys grouped (iae, ise per output, then overshoot, settling).
     row = run_metrics(make_traj(np.zeros((3, 2)), np.zeros((3, 2))))
     keys = list(row)
-    assert keys[:9] == ROW_KEYS_1X1[:9]
-    assert keys[9:17] == [
+    assert keys[:11] == ROW_KEYS_1X1[:11]
+    assert keys[11:19] == [
         "iae_y1",
         "ise_y1",
         "iae_y2",
@@ -317,7 +323,7 @@ def test_row_keys_and_identity_fields() -> None:
         "overshoot_pct_y2",
         "settling_s_y2",
     ]
-    assert keys[17:] == ROW_KEYS_1X1[13:]
+    assert keys[19:] == ROW_KEYS_1X1[15:]
     identity = (row["plant"], row["scenario"], row["controller"], row["solver"])
     assert identity == ("p", "s", "c", "sv")
     assert row["status"] == "ok" and row["diverged_step"] is None

@@ -79,7 +79,9 @@ def test_overflowing_weights_stop_the_run_cleanly() -> None:
     assert traj.diverged_step is not None and traj.steps == traj.diverged_step < scenario.steps
     row = run_metrics(traj)
     assert row["status"] == "diverged" and row["diverged_step"] == traj.diverged_step
-    numeric = [v for v in row.values() if isinstance(v, float)]
+    # Solver columns are NaN by definition for a law without a QP solver.
+    solver_only = {"solve_us_median", "solve_us_p95", "iterations_max", "primal_residual_max"}
+    numeric = [v for k, v in row.items() if isinstance(v, float) and k not in solver_only]
     assert not any(np.isnan(v) for v in numeric)  # no NaN; settling may be inf (not settled)
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -25,7 +25,12 @@ class StepResult:
     `status` is 'ok'; 'ill-conditioned' when Cholesky failed on a Hessian that is
     positive definite in exact arithmetic and a least-squares solve was used; or
     'diverged' when the law produced non-finite weights (the run then stops cleanly).
-    `K_N` is the state-feedback gain of eq. 23 when the law has one.
+    A constrained MPC step is 'inaccurate' when the solver's answer failed the residual
+    checks but was applied by choice, or 'failed' when the documented fallback input
+    was applied instead. `K_N` is the state-feedback gain of eq. 23 when the law has
+    one; `closed_loop`, when given, is the matrix whose spectral radius is S_N (for
+    laws whose state is not the plant's, such as Wang's augmented model).
+    `diagnostics` are per-step numbers (iterations, residuals, solve time) to log.
     """
 
     u: np.ndarray
@@ -34,6 +39,8 @@ class StepResult:
     q: np.ndarray | None = None
     r: np.ndarray | None = None
     message: str = ""
+    closed_loop: np.ndarray | None = None
+    diagnostics: dict[str, float] = field(default_factory=dict)
 
 
 class Controller(Protocol):
@@ -42,8 +49,17 @@ class Controller(Protocol):
     N: int
     preview: bool
 
-    def reset(self, x0: np.ndarray, u0: np.ndarray) -> None:
-        """Start a new run from state x0 with u0 as the input applied before k = 0."""
+    def reset(
+        self,
+        x0: np.ndarray,
+        u0: np.ndarray,
+        w_tilde: np.ndarray | None = None,
+        bounds: Bounds | None = None,
+    ) -> None:
+        """Start a new run from state x0 with u0 as the input applied before k = 0.
+
+        `w_tilde` and `bounds` of k = 0, when given, let a solver be set up (not timed)
+        with the data of the first step."""
 
     def step(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> StepResult:
         """One control move at instant k; `w_tilde` is the (N, nr) reference over k+1..k+N."""

@@ -32,7 +32,13 @@ class _QuadraticLaw:
         self._D_T = pr.D.T.copy()
         self.u_prev = np.zeros(plant.nu)
 
-    def reset(self, x0: np.ndarray, u0: np.ndarray) -> None:
+    def reset(
+        self,
+        x0: np.ndarray,
+        u0: np.ndarray,
+        w_tilde: np.ndarray | None = None,
+        bounds: Bounds | None = None,
+    ) -> None:
         self.u_prev = np.array(u0, dtype=float)
 
     def _assemble(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -127,7 +133,13 @@ class RelaxedMPC(_QuadraticLaw):
         self.u_history = [self.u_prev] * 3
         self.y_prev: np.ndarray | None = None
 
-    def reset(self, x0: np.ndarray, u0: np.ndarray) -> None:
+    def reset(
+        self,
+        x0: np.ndarray,
+        u0: np.ndarray,
+        w_tilde: np.ndarray | None = None,
+        bounds: Bounds | None = None,
+    ) -> None:
         super().reset(x0, u0)
         self.u_history = [self.u_prev.copy()] * 3
         self.y_prev = None

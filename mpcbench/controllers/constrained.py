@@ -1,0 +1,154 @@
+"""Constrained MPC: a QP formulation (CasADi) solved each step by one backend.
+
+Every answer is checked against the QP data (solvers.base.check_solution), not only
+the solver's flag. A step whose answer fails the check, or whose data are not
+finite, applies the documented fallback and the run goes on:
+
+- fallback "shifted-plan" (default): the move the last accepted plan scheduled for
+  this instant (u(k) = plan[j] j steps after it was made), or the previous input once
+  the plan is used up; "hold": the previous input. Either is clipped to the input
+  bounds active at k. The step's status is 'failed'.
+- on_inaccurate "apply": apply the solver's answer anyway (status 'inaccurate'),
+  which is what Wang's book code does with a 38-sweep Hildreth result.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from mpcbench.controllers.base import Bounds, StepResult
+from mpcbench.formulations.qp import QPFormulation
+from mpcbench.model import InputError, Plant
+from mpcbench.solvers.base import Backend, QPStep, check_solution, check_step_data
+
+FALLBACKS = ("shifted-plan", "hold")
+ON_INACCURATE = ("fallback", "apply")
+
+
+class ConstrainedMPC:
+    def __init__(
+        self,
+        plant: Plant,
+        formulation: QPFormulation,
+        backend: Backend,
+        preview: bool = False,
+        fallback: str = "shifted-plan",
+        on_inaccurate: str = "fallback",
+    ) -> None:
+        if fallback not in FALLBACKS:
+            raise InputError(f"controller.fallback: expected one of {FALLBACKS}, got {fallback!r}")
+        if on_inaccurate not in ON_INACCURATE:
+            raise InputError(
+                f"controller.on_inaccurate: expected one of {ON_INACCURATE}, got {on_inaccurate!r}"
+            )
+        self.plant = plant
+        self.formulation = formulation
+        self.backend = backend
+        self.name = formulation.name
+        self.solver = backend.name
+        self.N = int(formulation.settings["N"])  # type: ignore[call-overload]
+        self.preview = preview
+        self.fallback = fallback
+        self.on_inaccurate = on_inaccurate
+        self._step_data = formulation.step_data()
+        if formulation.stages is not None and hasattr(backend, "use_stages"):
+            backend.use_stages(formulation.stages)
+        self.setup_s = float("nan")
+        self._x_prev = np.zeros(plant.n)
+        self._u_prev = np.zeros(plant.nu)
+        self._plan: np.ndarray | None = None
+        self._plan_age = 0
+
+    def reset(
+        self,
+        x0: np.ndarray,
+        u0: np.ndarray,
+        w_tilde: np.ndarray | None = None,
+        bounds: Bounds | None = None,
+    ) -> None:
+        """History at rest before k = 0 (x(-1) = x0); the backend is set up here, untimed
+        by the loop, with the first step's data when given."""
+        self._x_prev = np.array(x0, dtype=float)
+        self._u_prev = np.array(u0, dtype=float)
+        self._plan, self._plan_age = None, 0
+        if w_tilde is None:
+            w_tilde = np.zeros((self.N, self.plant.nr))
+        if bounds is None:
+            inf_y, inf_u = np.full(self.plant.nr, np.inf), np.full(self.plant.nu, np.inf)
+            bounds = Bounds(-inf_y, inf_y, -inf_u, inf_u)
+        first = self._data(self._x_prev, w_tilde, bounds)
+        start = time.perf_counter()
+        self.backend.setup(self.formulation.shape, first)
+        self.setup_s = time.perf_counter() - start
+
+    def _data(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> QPStep:
+        return self._step_data(
+            x,
+            self._x_prev,
+            self._u_prev,
+            w_tilde.reshape(-1),
+            bounds.ymin,
+            bounds.ymax,
+            bounds.umin,
+            bounds.umax,
+        )
+
+    def step(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> StepResult:
+        data = self._data(x, w_tilde, bounds)
+        problem = check_step_data(self.formulation.shape, data)
+        diagnostics: dict[str, float] = {}
+        if problem:
+            u, status, message = self._fallback_input(bounds), "failed", problem
+        else:
+            solution = self.backend.solve(data)
+            check = check_solution(self.formulation.shape, data, solution)
+            diagnostics = {
+                "iterations": float(solution.iterations),
+                "primal_residual": check.primal,
+                "dual_residual": check.dual,
+                "objective": check.objective,
+                "update_us": solution.update_s * 1e6,
+                "solve_us": solution.solve_s * 1e6,
+            }
+            usable = np.all(np.isfinite(solution.x))
+            if check.ok or (self.on_inaccurate == "apply" and usable):
+                u = self.formulation.planned_input(solution.x, 0, self._u_prev)
+                self._plan, self._plan_age = solution.x.copy(), 0
+                status = "ok" if check.ok else "inaccurate"
+                message = "" if check.ok else f"{solution.status}; residual check failed"
+            else:
+                u, status = self._fallback_input(bounds), "failed"
+                message = f"{solution.status}; primal {check.primal:.2e}, dual {check.dual:.2e}"
+        self._x_prev = x.copy()
+        self._u_prev = u
+        return StepResult(
+            u,
+            status,
+            message=message,
+            closed_loop=self.formulation.closed_loop,
+            diagnostics=diagnostics,
+        )
+
+    def _fallback_input(self, bounds: Bounds) -> np.ndarray:
+        self._plan_age += 1
+        u = self._u_prev
+        if (
+            self.fallback == "shifted-plan"
+            and self._plan is not None
+            and self._plan_age < len(self.formulation.input_offsets)
+        ):
+            u = self.formulation.planned_input(self._plan, self._plan_age, self._u_prev)
+        return np.clip(u, bounds.umin, bounds.umax)
+
+    def parameters(self) -> dict[str, object]:
+        return {
+            "type": self.formulation.name,
+            **self.formulation.settings,
+            "preview": self.preview,
+            "fallback": self.fallback,
+            "on_inaccurate": self.on_inaccurate,
+            "solver": self.backend.settings(),
+            "setup_s": self.setup_s,
+        }

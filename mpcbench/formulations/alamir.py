@@ -1,0 +1,103 @@
+"""Alamir-style constrained MPC (PAPER.md section 4, [7]): the cost of eq. 13 with
+constant diagonal Q, R, condensed in the input sequence u~.
+
+Hard input bounds are the box; output bounds over k+1..k+N are rows C Phi x + C Psi u~.
+With `soft_outputs`, each output row gets a slack s >= 0 priced by an exact L1 penalty
+(plus a small quadratic term that keeps H positive definite), so a step whose output
+bounds cannot be met still has a solution. The bounds are those active at k, held over
+the horizon (the controller is not told future bound changes).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from mpcbench.formulations.qp import (
+    QPFormulation,
+    export_qp,
+    parameter_symbols,
+    tile,
+    unconstrained_gain,
+)
+from mpcbench.model import InputError, Plant, as_vector, prediction_matrices
+
+
+@dataclass(frozen=True)
+class AlamirSettings:
+    """Settings of the condensed constrained MPC."""
+
+    N: int
+    q: np.ndarray
+    """Output weights (diagonal of Q), >= 0."""
+    r: np.ndarray
+    """Input-move weights (diagonal of R), > 0."""
+    soft_outputs: bool = False
+    """Output bounds as soft constraints (slack per row) instead of hard rows."""
+    slack_l1: float = 1e4
+    """Exact-penalty weight on sum(s); above the largest output multiplier the soft
+    problem has the hard problem's solution whenever that one is feasible."""
+    slack_l2: float = 1.0
+    """Quadratic weight on s's (> 0 keeps H positive definite for every backend)."""
+
+    @classmethod
+    def checked(cls, plant: Plant, N: int, q: object, r: object, **soft: object) -> AlamirSettings:
+        q_v = as_vector(q, "controller.q", plant.nr)
+        r_v = as_vector(r, "controller.r", plant.nu)
+        if np.any(q_v < 0) or np.any(r_v <= 0):
+            raise InputError("controller.q, controller.r: expected q >= 0 and r > 0")
+        settings = cls(N, q_v, r_v, **soft)  # type: ignore[arg-type]
+        if settings.slack_l1 < 0 or settings.slack_l2 <= 0:
+            raise InputError("controller.slack_l1 >= 0 and controller.slack_l2 > 0 expected")
+        return settings
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "N": self.N,
+            "q": self.q.tolist(),
+            "r": self.r.tolist(),
+            "soft_outputs": self.soft_outputs,
+            "slack_l1": self.slack_l1,
+            "slack_l2": self.slack_l2,
+        }
+
+
+def alamir_condensed(plant: Plant, settings: AlamirSettings) -> QPFormulation:
+    N, nu, nr = settings.N, plant.nu, plant.nr
+    pr = prediction_matrices(plant, N)
+    p = parameter_symbols(plant, N)
+    u = ca.SX.sym("u", N * nu)
+    y = ca.DM(pr.CPhi) @ p["x"] + ca.DM(pr.CPsi) @ u
+    e = y - p["w"]
+    moves = ca.DM(pr.D) @ u - ca.vertcat(p["u_prev"], ca.DM.zeros((N - 1) * nu))
+    Q = ca.DM(np.tile(settings.q, N))
+    R = ca.DM(np.tile(settings.r, N))
+    J = ca.dot(Q * e, e) + ca.dot(R * moves, moves)
+    y_lo, y_hi = tile(p["ymin"], N), tile(p["ymax"], N)
+    u_lo, u_hi = tile(p["umin"], N), tile(p["umax"], N)
+    if settings.soft_outputs:
+        s = ca.SX.sym("s", N * nr)
+        z = ca.vertcat(u, s)
+        J += settings.slack_l1 * ca.sum1(s) + settings.slack_l2 * ca.dot(s, s)
+        g = ca.vertcat(y + s, y - s)
+        inf = ca.DM.inf(N * nr)
+        g_bounds = (ca.vertcat(y_lo, -inf), ca.vertcat(inf, y_hi))
+        z_bounds = (ca.vertcat(u_lo, ca.DM.zeros(N * nr)), ca.vertcat(u_hi, inf))
+    else:
+        z, g, g_bounds, z_bounds = u, y, (y_lo, y_hi), (u_lo, u_hi)
+    name = "alamir-soft" if settings.soft_outputs else "alamir"
+    shape, function = export_qp(name, z, p, J, g, g_bounds, z_bounds)
+    K_N = -unconstrained_gain(shape, function, "x")[:nu]
+    return QPFormulation(
+        name=name,
+        shape=shape,
+        step_function=function,
+        nu=nu,
+        input_offsets=tuple(range(0, N * nu, nu)),
+        incremental=False,
+        closed_loop=plant.A - plant.B @ K_N,
+        settings={"formulation": name, **settings.as_dict()},
+        symbols={"z": z, "J": J, "g": g},
+    )

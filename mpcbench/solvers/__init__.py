@@ -1,0 +1,138 @@
+"""Registry of QP backends: one module each, constructed by name.
+
+A backend whose package is missing is listed by `missing()` with its install hint;
+asking for it by name raises SolverNotFound with that hint.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from dataclasses import dataclass
+from typing import Any
+
+from mpcbench.solvers.base import Backend, SolverNotFound
+
+
+@dataclass(frozen=True)
+class BackendInfo:
+    name: str
+    module: str
+    cls: str
+    requires: tuple[str, ...]
+    install: str
+    description: str
+
+
+REGISTRY: dict[str, BackendInfo] = {
+    info.name: info
+    for info in (
+        BackendInfo(
+            "osqp",
+            "osqp_",
+            "OSQPBackend",
+            ("osqp",),
+            'pip install "mpcbench[osqp]"',
+            "OSQP (ADMM, sparse), warm-started with x and y",
+        ),
+        BackendInfo(
+            "proxsuite",
+            "proxsuite_",
+            "ProxSuiteBackend",
+            ("proxsuite",),
+            'pip install "mpcbench[proxsuite]"',
+            "ProxSuite ProxQP dense, with update",
+        ),
+        BackendInfo(
+            "cvxpy-osqp",
+            "cvxpy_",
+            "CvxpyBackend",
+            ("cvxpy", "osqp"),
+            'pip install "mpcbench[cvxpy]"',
+            "cvxpy parametrised problem, OSQP behind it",
+        ),
+        BackendInfo(
+            "cvxpy-clarabel",
+            "cvxpy_",
+            "CvxpyBackend",
+            ("cvxpy", "clarabel"),
+            'pip install "mpcbench[cvxpy]"',
+            "cvxpy parametrised problem, Clarabel behind it",
+        ),
+        BackendInfo(
+            "daqp",
+            "daqp_",
+            "DAQPBackend",
+            ("daqp",),
+            'pip install "mpcbench[daqp]"',
+            "DAQP dual active set",
+        ),
+        BackendInfo(
+            "quadprog",
+            "quadprog_",
+            "QuadprogBackend",
+            ("quadprog",),
+            'pip install "mpcbench[quadprog]"',
+            "Goldfarb-Idnani dual active set",
+        ),
+        BackendInfo(
+            "qpoases",
+            "casadi_conic",
+            "CasadiConicBackend",
+            ("casadi",),
+            "pip install casadi",
+            "qpOASES through casadi.conic (dense)",
+        ),
+        BackendInfo(
+            "hpipm",
+            "casadi_conic",
+            "CasadiConicBackend",
+            ("casadi",),
+            "pip install casadi",
+            "HPIPM through casadi.conic (needs the sparse multi-stage formulation)",
+        ),
+        BackendInfo(
+            "hildreth",
+            "hildreth",
+            "HildrethBackend",
+            ("numpy",),
+            "pip install numpy",
+            "Hildreth's dual coordinate ascent as in Wang (2009)",
+        ),
+    )
+}
+
+
+def is_installed(name: str) -> bool:
+    info = _info(name)
+    return all(importlib.util.find_spec(package) is not None for package in info.requires)
+
+
+def installed() -> list[str]:
+    """Names of the backends whose packages import here, in registry order."""
+    return [name for name in REGISTRY if is_installed(name)]
+
+
+def missing() -> dict[str, str]:
+    """Backends that cannot run here, with their install hints."""
+    return {name: info.install for name, info in REGISTRY.items() if not is_installed(name)}
+
+
+def make_backend(
+    name: str, warm_start: bool = True, options: dict[str, Any] | None = None
+) -> Backend:
+    """A fresh backend; `options` are the solver's own settings (tolerances, limits)."""
+    info = _info(name)
+    if not is_installed(name):
+        raise SolverNotFound(
+            f"solver {name!r}: package {'/'.join(info.requires)} is not installed; "
+            f"install it with: {info.install}"
+        )
+    module = importlib.import_module(f"mpcbench.solvers.{info.module}")
+    return getattr(module, info.cls)(name, warm_start, dict(options or {}))
+
+
+def _info(name: str) -> BackendInfo:
+    if name not in REGISTRY:
+        raise SolverNotFound(f"solver: expected one of {sorted(REGISTRY)}, got {name!r}")
+    return REGISTRY[name]

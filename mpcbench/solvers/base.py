@@ -1,0 +1,245 @@
+"""One signature for every QP backend (qpsolvers' layout: one module per solver).
+
+Every backend solves
+
+    minimise 1/2 x' H x + f' x   subject to   lower <= A x <= upper,   lb <= x <= ub
+
+where H and A are fixed at `setup` (constant-weight MPC: they do not change over a
+run) and f, lower, upper, lb, ub change every step. Infinite bounds mean "no bound".
+Duals follow one sign convention for all backends, so residuals are comparable:
+
+    H x + f + A' y + z = 0,   y_i > 0 where row i is at its upper bound, < 0 at its lower.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Protocol
+
+import numba
+import numpy as np
+
+from mpcbench.model import InputError
+
+
+class SolverNotFound(InputError):
+    """A backend was asked for by name but its package is not installed."""
+
+
+@dataclass(frozen=True)
+class QPShape:
+    """What is constant over a run: the Hessian and the constraint matrix."""
+
+    H: np.ndarray
+    A: np.ndarray
+
+    @cached_property
+    def K(self) -> np.ndarray:
+        """[A; I]: rows and box as one matrix, for the residual checks."""
+        return np.vstack((self.A, np.eye(self.n)))
+
+    @property
+    def n(self) -> int:
+        return self.H.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.A.shape[0]
+
+
+@dataclass(frozen=True)
+class QPStep:
+    """What changes every step."""
+
+    f: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+
+    @cached_property
+    def stacked(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of K x = [A x; x]."""
+        return np.concatenate((self.lower, self.lb)), np.concatenate((self.upper, self.ub))
+
+
+@dataclass
+class Solution:
+    """A backend's answer. `found` is the solver's own claim; `check_solution` verifies it.
+
+    `y`, `z` are the duals of the general rows and of the box in the module's sign
+    convention (None where the backend does not give them). Times are seconds.
+    """
+
+    found: bool
+    x: np.ndarray
+    y: np.ndarray | None = None
+    z: np.ndarray | None = None
+    status: str = ""
+    iterations: int = 0
+    update_s: float = 0.0
+    solve_s: float = 0.0
+    extras: dict[str, object] = field(default_factory=dict)
+
+
+class Backend(Protocol):
+    name: str
+
+    def setup(self, shape: QPShape, first: QPStep) -> None:
+        """Build the solver's data once (factorisations, workspaces)."""
+
+    def solve(self, step: QPStep) -> Solution:
+        """Update only what changes, then solve (warm-started when `warm_start`)."""
+
+    def settings(self) -> dict[str, object]:
+        """Tolerances, iteration limits, warm start: everything that decides the answer."""
+
+
+@dataclass(frozen=True)
+class Check:
+    """Residuals recomputed from the data, independent of what the solver claims."""
+
+    primal: float
+    dual: float
+    complementarity: float
+    objective: float
+    ok: bool
+
+
+PRIMAL_TOL = 1e-6
+"""Largest accepted bound or row violation, relative to 1 + the largest finite bound."""
+DUAL_TOL = 1e-5
+"""Largest accepted stationarity residual, relative to 1 + |H x|, |f|, |A' y|."""
+COMPLEMENTARITY_TOL = 1e-6
+"""Largest accepted |dual| x (distance to its bound), relative to (1 + |y|) times the
+primal scale; a dual pushing on an inactive or missing bound fails this check."""
+
+
+def check_solution(shape: QPShape, step: QPStep, solution: Solution) -> Check:
+    """Primal violation, dual (stationarity) residual, complementarity and objective.
+
+    Stationarity alone is not enough: a dual method stopped early (Hildreth after 38
+    sweeps) is stationary and primal feasible by construction but keeps multipliers on
+    inactive rows, which complementarity catches. Dual figures are NaN when the backend
+    returns no duals; then only the primal check decides. A non-finite x fails.
+    """
+    x = solution.x
+    if x is None or x.shape != (shape.n,) or not np.all(np.isfinite(x)):
+        return Check(np.inf, np.inf, np.inf, np.nan, False)
+    lo, hi = step.stacked
+    has_duals = solution.y is not None and solution.z is not None
+    yz = np.concatenate((solution.y, solution.z)) if has_duals else np.zeros(len(lo))
+    primal, scale_p, dual, scale_d, complementarity, scale_c, objective = _residuals(
+        shape.H, shape.K, step.f, lo, hi, np.ascontiguousarray(x, dtype=float), yz
+    )
+    ok = primal <= PRIMAL_TOL * scale_p
+    if has_duals:
+        ok = ok and dual <= DUAL_TOL * scale_d and complementarity <= COMPLEMENTARITY_TOL * scale_c
+    else:
+        dual = complementarity = np.nan
+    return Check(primal, dual, complementarity, objective, bool(ok))
+
+
+def _residuals(
+    H: np.ndarray,
+    K: np.ndarray,
+    f: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    x: np.ndarray,
+    yz: np.ndarray,
+) -> tuple[float, float, float, float, float, float, float]:
+    """Residuals of x and duals yz for rows K x = [A x; x] in [lo, hi], with the scales
+    they are judged against. Plain loops: compiled by numba (~2 us for the 747 QP; the
+    same in numpy calls costs ~40 us of call overhead)."""
+    n, rows = x.shape[0], K.shape[0]
+    primal, scale_p, scale_y, complementarity = 0.0, 0.0, 0.0, 0.0
+    KTyz = np.zeros(n)
+    for i in range(rows):
+        v = 0.0
+        for j in range(n):
+            v += K[i, j] * x[j]
+            KTyz[j] += K[i, j] * yz[i]
+        primal = max(primal, lo[i] - v, v - hi[i])
+        for bound in (lo[i], hi[i]):
+            if abs(bound) < np.inf:
+                scale_p = max(scale_p, abs(bound))
+        scale_y = max(scale_y, abs(yz[i]))
+    scale_p += 1.0
+    for i in range(rows):
+        v = 0.0
+        for j in range(n):
+            v += K[i, j] * x[j]
+        # y+ (hi - v) and y- (v - lo), distances capped at scale_p so that a dual on a
+        # missing bound counts with the cap instead of giving inf * 0.
+        gap = hi[i] - v if yz[i] > 0 else v - lo[i]
+        complementarity = max(complementarity, abs(yz[i]) * min(max(gap, 0.0), scale_p))
+    dual, scale_d, objective = 0.0, 0.0, 0.0
+    for i in range(n):
+        Hx = 0.0
+        for j in range(n):
+            Hx += H[i, j] * x[j]
+        objective += x[i] * (0.5 * Hx + f[i])
+        dual = max(dual, abs(Hx + f[i] + KTyz[i]))
+        scale_d = max(scale_d, abs(Hx), abs(f[i]), abs(KTyz[i]))
+    scale_c = (1.0 + scale_y) * scale_p
+    return primal, scale_p, dual, 1.0 + scale_d, complementarity, scale_c, objective
+
+
+_residuals = numba.njit(cache=True)(_residuals)
+
+
+def check_step_data(shape: QPShape, step: QPStep) -> str:
+    """'' when the data may go to a solver, else what is wrong (NaN, lower > upper, ...)."""
+    lo, hi = step.stacked
+    if np.all(np.isfinite(step.f)) and np.all((lo <= hi) & (lo < np.inf) & (hi > -np.inf)):
+        return ""
+    if not np.all(np.isfinite(step.f)):
+        return "non-finite linear cost f"
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
+        return "NaN in the bounds"
+    if np.any(lo > hi):
+        return "a lower bound above its upper bound"
+    return "a bound infinite on the wrong side"
+
+
+def rows_as_inequalities(
+    A: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two-sided rows as one-sided `G x <= h`, keeping finite sides only.
+
+    Returns G, h and the sign (+1 upper side, -1 lower side) of each kept row, so
+    duals map back as y_row += sign * lambda.
+    """
+    up = np.isfinite(upper)
+    lo = np.isfinite(lower)
+    G = np.vstack([A[up], -A[lo]])
+    h = np.concatenate([upper[up], -lower[lo]])
+    sign = np.concatenate([np.ones(up.sum()), -np.ones(lo.sum())])
+    return G, h, sign
+
+
+class Stopwatch:
+    """perf_counter_ns split into named laps (update, solve) for a backend's timings."""
+
+    def __init__(self) -> None:
+        self._last = time.perf_counter_ns()
+
+    def lap(self) -> float:
+        now = time.perf_counter_ns()
+        elapsed, self._last = (now - self._last) * 1e-9, now
+        return elapsed
+
+
+def merge_options(
+    backend: str, options: dict[str, object], defaults: dict[str, object]
+) -> dict[str, object]:
+    """The backend's defaults updated by the study's options; unknown keys are an error."""
+    unknown = sorted(set(options) - set(defaults))
+    if unknown:
+        raise InputError(
+            f"solver {backend}: unknown options {unknown}; expected some of {sorted(defaults)}"
+        )
+    return {**defaults, **options}

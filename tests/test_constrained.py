@@ -1,0 +1,297 @@
+"""Constrained MPC baselines: every backend against independent references.
+
+References: the unconstrained closed form of eq. 14 (ConstantWeightMPC) when no
+constraint is active; quadprog's exact active-set solution in closed loop; the
+Alamir problem for Wang's formulation with Nc = N (the same optimal control problem
+in other coordinates, Wang 2009 ch. 1); KKT conditions checked by hand for Hildreth.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpcbench import solvers
+from mpcbench.controllers.base import Bounds
+from mpcbench.controllers.constrained import ConstrainedMPC
+from mpcbench.controllers.relaxed import ConstantWeightMPC
+from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
+from mpcbench.formulations.qp import QPFormulation
+from mpcbench.formulations.wang import WangSettings, wang_delta_u
+from mpcbench.metrics import run_metrics
+from mpcbench.model import InputError, Plant
+from mpcbench.scenario import Scenario
+from mpcbench.simulate import Trajectory, simulate
+from mpcbench.solvers.base import QPShape, QPStep, Solution, check_solution
+from mpcbench.study import load_study, study_from_dict
+from plants import get_plant
+
+STUDIES = Path(__file__).resolve().parent.parent / "studies"
+DENSE = [name for name in solvers.installed() if name != "hpipm"]
+PAPER = {"tape": ("paper_tape.toml", [10.0, 100.0]), "jet": ("paper_jet.toml", [10.0, 10.0])}
+
+# Closed-loop input agreement with quadprog (max abs over the run); the issue asks 1e-5.
+AGREEMENT = 1e-5
+# Hard constraints hold within the solvers' tolerance (eps ~1e-9 plus the model's scale).
+HARD_TOL = 1e-6
+
+
+def _formulation(kind: str, plant: Plant, N: int, q: list[float]) -> QPFormulation:
+    if kind == "wang":
+        return wang_delta_u(plant, WangSettings.checked(plant, N, q, [1.0, 1.0]))
+    if kind == "alamir-sparse":
+        from mpcbench.formulations.alamir_sparse import alamir_sparse
+
+        return alamir_sparse(plant, AlamirSettings.checked(plant, N, q, [1.0, 1.0]))
+    soft = {"soft_outputs": kind == "alamir-soft"}
+    return alamir_condensed(plant, AlamirSettings.checked(plant, N, q, [1.0, 1.0], **soft))
+
+
+def _paper(case: str) -> tuple[Plant, Scenario, int, list[float]]:
+    file, q = PAPER[case]
+    study = load_study(STUDIES / file)
+    N = next(c for c in study.controllers if c.type == "alamir").settings["N"]
+    return study.plant, study.scenarios[0], N, q
+
+
+def _run(
+    plant: Plant, scenario: Scenario, kind: str, N: int, q: list[float], solver: str, **kwargs: str
+) -> Trajectory:
+    controller = ConstrainedMPC(
+        plant, _formulation(kind, plant, N, q), solvers.make_backend(solver), **kwargs
+    )
+    return simulate(plant, scenario, controller)
+
+
+@pytest.fixture(scope="module")
+def quadprog_runs() -> dict[tuple[str, str], Trajectory]:
+    pytest.importorskip("quadprog")
+    runs = {}
+    for case in PAPER:
+        plant, scenario, N, q = _paper(case)
+        for kind in ("alamir", "wang"):
+            runs[case, kind] = _run(plant, scenario, kind, N, q, "quadprog")
+    return runs
+
+
+@pytest.mark.parametrize("case", list(PAPER))
+@pytest.mark.parametrize("kind", ["alamir", "wang"])
+@pytest.mark.parametrize("solver", DENSE)
+def test_backends_agree_in_closed_loop(quadprog_runs, case: str, kind: str, solver: str) -> None:
+    plant, scenario, N, q = _paper(case)
+    reference = quadprog_runs[case, kind]
+    traj = reference if solver == "quadprog" else _run(plant, scenario, kind, N, q, solver)
+    row = run_metrics(traj)
+    assert row["status"] == "ok" and row["steps"] == scenario.steps
+    assert row["failed_steps"] == 0 and row["inaccurate_steps"] == 0
+    assert np.max(np.abs(traj.u - reference.u)) <= AGREEMENT
+    assert row["max_viol_y"] <= HARD_TOL and row["max_viol_u"] <= HARD_TOL
+
+
+@pytest.mark.parametrize("case", list(PAPER))
+def test_sparse_alamir_on_hpipm_matches_condensed(quadprog_runs, case: str) -> None:
+    if "hpipm" not in solvers.installed():
+        pytest.skip("casadi with HPIPM is not installed")
+    plant, scenario, N, q = _paper(case)
+    traj = _run(plant, scenario, "alamir-sparse", N, q, "hpipm")
+    assert run_metrics(traj)["failed_steps"] == 0
+    assert np.max(np.abs(traj.u - quadprog_runs[case, "alamir"].u)) <= AGREEMENT
+
+
+@pytest.mark.parametrize("case", list(PAPER))
+def test_wang_with_full_control_horizon_is_the_alamir_problem(quadprog_runs, case: str) -> None:
+    # Source: Wang (2009) eqs. 1.6-1.9 with Nc = N: y(k+i) of the augmented model equals
+    # C x(k+i) when x(k) - x(k-1) comes from the nominal model, and the cost on dU is the
+    # move cost of eq. 13. The paper scenarios start at rest, so this holds from k = 0.
+    alamir, wang = quadprog_runs[case, "alamir"], quadprog_runs[case, "wang"]
+    assert np.max(np.abs(alamir.u - wang.u)) <= 1e-8
+    active = np.any(np.isclose(alamir.u, alamir.umax) | np.isclose(alamir.u, alamir.umin))
+    assert active, "the scenario should make an input bound active, or the test shows little"
+
+
+@pytest.mark.parametrize("solver", DENSE)
+def test_no_active_constraint_gives_the_unconstrained_closed_form(solver: str) -> None:
+    # Source: eq. 14, u~* = -H^-1 (F1 x + F2 w~ + F3 u_p), implemented by ConstantWeightMPC.
+    plant = get_plant("tape_transport")
+    wide = {"ymin": [-1e3, -1e3], "ymax": [1e3, 1e3], "umin": [-1e3, -1e3], "umax": [1e3, 1e3]}
+    scenario = Scenario.from_changes(
+        "wide", plant, 3.0, [(0.0, [0.0, 0.0]), (0.5, [1.0, 0.05])], [(0.0, wide)]
+    )
+    q = [10.0, 100.0]
+    exact = simulate(plant, scenario, ConstantWeightMPC(plant, 10, q, [1.0, 1.0]))
+    for kind in ("alamir", "wang"):
+        traj = _run(plant, scenario, kind, 10, q, solver)
+        assert np.max(np.abs(traj.u - exact.u)) <= 1e-6, kind
+
+
+def _infeasible_scenario(plant: Plant) -> Scenario:
+    # From t = 1 s the speed must stay above 2.5 m/s while the input bounds drop to
+    # (0.2, 0.3) V; about (0.15, 0.24) V hold 1 m/s in steady state, so 2.5 m/s is out
+    # of reach and the hard output rows are infeasible from step 10 on.
+    start = {"ymin": [-1.0, -0.2], "ymax": [4.0, 0.4], "umin": [-1.0, -0.1], "umax": [2.0, 0.6]}
+    return Scenario.from_changes(
+        "infeasible",
+        plant,
+        3.0,
+        [(0.0, [0.0, 0.0]), (0.1, [1.0, 0.05])],
+        [(0.0, start), (1.0, {"ymin": [2.5, -0.2], "umax": [0.2, 0.3]})],
+    )
+
+
+@pytest.mark.parametrize(
+    "solver", [s for s in ("quadprog", "osqp", "proxsuite", "daqp") if s in DENSE]
+)
+def test_infeasible_steps_apply_the_fallback_and_the_run_goes_on(solver: str) -> None:
+    plant = get_plant("tape_transport")
+    scenario = _infeasible_scenario(plant)
+    traj = _run(plant, scenario, "alamir", 10, [10.0, 100.0], solver)
+    row = run_metrics(traj)
+    assert row["status"] == "ok" and row["steps"] == scenario.steps
+    assert row["failed_steps"] > 0
+    failed = [k for k, s in enumerate(traj.status) if s == "failed"]
+    assert failed[0] == 10  # the first step under the new bound
+    assert np.all(traj.u <= traj.umax + 1e-12) and np.all(traj.u >= traj.umin - 1e-12)
+    assert "first failed step 10" in traj.message
+
+
+def test_soft_output_bounds_keep_solving_where_hard_ones_fail() -> None:
+    plant = get_plant("tape_transport")
+    scenario = _infeasible_scenario(plant)
+    soft = _run(plant, scenario, "alamir-soft", 10, [10.0, 100.0], "quadprog")
+    row = run_metrics(soft)
+    assert row["failed_steps"] == 0
+    assert row["max_viol_y"] > 0.1  # the bound cannot be met: the violation is reported
+    assert row["max_viol_u"] <= HARD_TOL  # input bounds stay hard
+
+
+def test_soft_outputs_equal_hard_ones_when_feasible(quadprog_runs) -> None:
+    # Exact penalty: with slack_l1 above the largest multiplier the slack stays zero.
+    plant, scenario, N, q = _paper("tape")
+    soft = _run(plant, scenario, "alamir-soft", N, q, "quadprog")
+    assert np.max(np.abs(soft.u - quadprog_runs["tape", "alamir"].u)) <= 1e-6
+
+
+def test_non_finite_data_are_not_sent_to_the_solver() -> None:
+    plant = get_plant("tape_transport")
+    backend = solvers.make_backend("hildreth")
+    controller = ConstrainedMPC(plant, _formulation("alamir", plant, 10, [10.0, 100.0]), backend)
+    controller.reset(np.zeros(3), np.zeros(2))
+    bounds = Bounds(np.array([-1.0, -1.0]), np.array([4.0, 1.0]), -np.ones(2), np.ones(2))
+    w = np.full((10, 2), np.nan)
+    result = controller.step(np.zeros(3), w, bounds)
+    assert result.status == "failed" and "non-finite" in result.message
+    assert result.diagnostics == {}  # no solve was made
+    assert np.array_equal(result.u, np.zeros(2))  # no plan yet: the previous input is held
+
+
+def _coupled_qp(scale: float) -> tuple[QPShape, QPStep, np.ndarray]:
+    """Nearly parallel active rows make P = M H^-1 M' ill-conditioned (cond ~4e4), so
+    dual coordinate ascent creeps. Worked out by hand: with both rows active A x = s 1
+    gives x* = s (1, 0); H x* + f + A' y = 0 gives y = s (1, 1) >= 0, so x* is optimal."""
+    H = np.eye(2)
+    A = np.array([[1.0, 1.0], [1.0, 0.98]])
+    f = scale * np.array([-3.0, -1.98])
+    inf = np.full(2, np.inf)
+    step = QPStep(f=f, lower=-inf, upper=scale * np.ones(2), lb=-inf, ub=inf)
+    x_star = scale * np.array([1.0, 0.0])
+    y = np.linalg.solve(A.T, -(H @ x_star + f))
+    assert np.allclose(y, scale * np.ones(2))
+    return QPShape(H=H, A=A), step, x_star
+
+
+def _hildreth(shape: QPShape, step: QPStep, **options: float) -> Solution:
+    backend = solvers.make_backend("hildreth", False, options)
+    backend.setup(shape, step)
+    return backend.solve(step)
+
+
+def test_hildreth_converges_to_the_optimum_and_the_38_sweep_cap_does_not() -> None:
+    shape, step, x_star = _coupled_qp(1.0)
+    solution = _hildreth(shape, step)  # uncapped: converges after ~1.6e5 sweeps
+    assert solution.found and np.max(np.abs(solution.x - x_star)) <= 1e-7
+    assert check_solution(shape, step, solution).ok
+
+    shape, step, x_star = _coupled_qp(100.0)
+    capped = _hildreth(shape, step, max_sweeps=38, tol=1e-7)  # Wang (2009)'s QPhild
+    assert not capped.found and capped.iterations == 38
+    assert np.max(np.abs(capped.x - x_star)) > 0.5
+    check = check_solution(shape, step, capped)
+    # Stationary and feasible by construction, but a multiplier sits on an inactive row.
+    assert check.dual <= 1e-9 and check.primal <= 1e-9
+    assert not check.ok and check.complementarity > 1e-2
+
+
+def test_the_books_stopping_rule_can_stop_early_off_the_optimum() -> None:
+    # QPhild stops when |d lambda|^2 < 10e-8; on the creeping problem that happens after
+    # two sweeps, 1e-2 away from x*; the residual check flags it.
+    shape, step, x_star = _coupled_qp(1.0)
+    book = _hildreth(shape, step, max_sweeps=38, tol=1e-7)
+    assert book.found and book.iterations < 38
+    assert np.max(np.abs(book.x - x_star)) > 5e-3
+    assert not check_solution(shape, step, book).ok
+
+
+def test_hildreth_matches_the_qp_optimum_on_random_feasible_qps() -> None:
+    quadprog = pytest.importorskip("quadprog")
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        n, m = 12, 16
+        G = rng.standard_normal((n, n))
+        H = G.T @ G + np.eye(n)
+        A = rng.standard_normal((m, n))
+        x0 = rng.standard_normal(n)
+        upper = A @ x0 + rng.uniform(0.0, 0.5, m)
+        f = rng.standard_normal(n) * 5
+        inf = np.full(n, np.inf)
+        shape, step = QPShape(H, A), QPStep(f, np.full(m, -np.inf), upper, -inf, inf)
+        x_ref = quadprog.solve_qp(H, -f, -A.T, -upper)[0]
+        backend = solvers.make_backend("hildreth")
+        backend.setup(shape, step)
+        solution = backend.solve(step)
+        assert solution.found and np.max(np.abs(solution.x - x_ref)) <= 1e-7
+
+
+def test_study_runs_one_row_per_backend_and_names_missing_solvers(monkeypatch) -> None:
+    data = {
+        "name": "baselines",
+        "plant": "tape_transport",
+        "controllers": [
+            {"type": "alamir", "N": 5, "q": [1.0, 1.0], "r": [1.0, 1.0], "solvers": "installed"}
+        ],
+        "scenarios": [
+            {
+                "name": "s",
+                "duration_s": 1.0,
+                "reference": [{"t": 0.0, "w": [1.0, 0.05]}],
+                "bounds": [
+                    {"t": 0.0, "ymin": [-1, -1], "ymax": [4, 1], "umin": [-1, -1], "umax": [2, 1]}
+                ],
+            }
+        ],
+    }
+    study = study_from_dict(data)
+    assert [c.solver for c in study.controllers] == DENSE
+
+    fake = solvers.BackendInfo(
+        "fakeqp",
+        "osqp_",
+        "OSQPBackend",
+        ("no_such_package_xyz",),
+        "pip install fakeqp",
+        "not a solver",
+    )
+    monkeypatch.setitem(solvers.REGISTRY, "fakeqp", fake)
+    study = study_from_dict(data)
+    assert any("fakeqp skipped" in w and "pip install fakeqp" in w for w in study.warnings)
+    data["controllers"][0]["solvers"] = ["fakeqp"]
+    with pytest.raises(InputError, match="pip install fakeqp"):
+        study_from_dict(data)
+    data["controllers"][0]["solvers"] = ["hpipm"]
+    with pytest.raises(InputError, match="alamir-sparse"):
+        study_from_dict(data)
+    data["controllers"][0]["solvers"] = ["hildreth"]
+    data["controllers"][0]["solver_options"] = {"hildreth": {"sweeps": 3}}
+    with pytest.raises(InputError, match="sweeps"):
+        study_from_dict(data)
