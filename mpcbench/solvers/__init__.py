@@ -95,8 +95,8 @@ REGISTRY: dict[str, BackendInfo] = {
             "hildreth",
             "hildreth",
             "HildrethBackend",
-            ("numpy",),
-            "pip install numpy",
+            ("numba",),
+            "pip install numba",
             "Hildreth's dual coordinate ascent as in Wang (2009)",
         ),
     )
