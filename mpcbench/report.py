@@ -48,7 +48,9 @@ PACKAGES = (
 
 
 def trajectory_frame(traj: Trajectory) -> pd.DataFrame:
-    """One row per step: k, t, w<i>, y<i>, u<i>, x<i>, bounds, sn, step_us, status, q<i>, r<i>."""
+    """One row per step: k, t, w<i>, y<i>, u<i>, x<i>, bounds, sn, step_us, status, q<i>, r<i>
+    (relaxed law), and for constrained MPC iterations, primal_residual, dual_residual,
+    complementarity, objective, update_us, solve_us (NaN where no solve was made)."""
     columns: dict[str, object] = {"k": np.arange(traj.steps), "t": traj.t}
     for prefix, data in (
         ("w", traj.w),
@@ -69,6 +71,8 @@ def trajectory_frame(traj: Trajectory) -> pd.DataFrame:
         if data is not None:
             for i in range(data.shape[1]):
                 columns[f"{prefix}{i + 1}"] = data[:, i]
+    for key, values in traj.extras.items():  # QP solver diagnostics, per step
+        columns[key] = values
     return pd.DataFrame(columns)
 
 

@@ -207,6 +207,14 @@ def test_soft_sparse_is_the_hard_problem_when_feasible_and_solves_when_not() -> 
     np.testing.assert_allclose(
         soft.planned_input(a.x, 0, u_prev), soft.planned_input(c.x, 0, u_prev), atol=1e-6
     )
+    condensed = alamir_condensed(plant, settings)  # the condensed soft problem agrees
+    dc = condensed.step_data()(*tight)
+    dense.setup(condensed.shape, dc)
+    ref = dense.solve(dc)
+    assert ref.found and check_solution(condensed.shape, dc, ref).ok
+    np.testing.assert_allclose(
+        soft.planned_input(a.x, 0, u_prev), condensed.planned_input(ref.x, 0, u_prev), atol=1e-6
+    )
     layout = sparse_layout(plant, settings.N, True)
     assert np.max(np.concatenate([a.x[o : o + plant.nr] for o in layout.s])) > 1e-3
 

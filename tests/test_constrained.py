@@ -8,6 +8,7 @@ in other coordinates, Wang 2009 ch. 1); KKT conditions checked by hand for Hildr
 
 from __future__ import annotations
 
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,7 @@ def _formulation(kind: str, plant: Plant, N: int, q: list[float]) -> QPFormulati
     return alamir_condensed(plant, AlamirSettings.checked(plant, N, q, [1.0, 1.0], **soft))
 
 
+@cache
 def _paper(case: str) -> tuple[Plant, Scenario, int, list[float]]:
     file, q = PAPER[case]
     study = load_study(STUDIES / file)

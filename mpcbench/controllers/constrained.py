@@ -108,6 +108,7 @@ class ConstrainedMPC:
                 "iterations": float(solution.iterations),
                 "primal_residual": check.primal,
                 "dual_residual": check.dual,
+                "complementarity": check.complementarity,
                 "objective": check.objective,
                 "update_us": solution.update_s * 1e6,
                 "solve_us": solution.solve_s * 1e6,
@@ -120,7 +121,10 @@ class ConstrainedMPC:
                 message = "" if check.ok else f"{solution.status}; residual check failed"
             else:
                 u, status = self._fallback_input(bounds), "failed"
-                message = f"{solution.status}; primal {check.primal:.2e}, dual {check.dual:.2e}"
+                message = (
+                    f"{solution.status}; primal {check.primal:.2e}, dual {check.dual:.2e}, "
+                    f"complementarity {check.complementarity:.2e}"
+                )
         self._x_prev = x.copy()
         self._u_prev = u
         return StepResult(

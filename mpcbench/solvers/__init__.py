@@ -22,6 +22,8 @@ class BackendInfo:
     requires: tuple[str, ...]
     install: str
     description: str
+    casadi_plugin: str | None = None
+    """For backends behind casadi.conic: the plugin that the casadi build must have."""
 
 
 REGISTRY: dict[str, BackendInfo] = {
@@ -82,6 +84,7 @@ REGISTRY: dict[str, BackendInfo] = {
             ("casadi",),
             "pip install casadi",
             "qpOASES through casadi.conic (dense)",
+            "qpoases",
         ),
         BackendInfo(
             "hpipm",
@@ -90,6 +93,16 @@ REGISTRY: dict[str, BackendInfo] = {
             ("casadi",),
             "pip install casadi",
             "HPIPM through casadi.conic (needs the sparse multi-stage formulation)",
+            "hpipm",
+        ),
+        BackendInfo(
+            "piqp",
+            "casadi_conic",
+            "CasadiConicBackend",
+            ("casadi",),
+            "pip install casadi",
+            "PIQP (proximal interior point) through casadi.conic; set up anew every call",
+            "piqp",
         ),
         BackendInfo(
             "hildreth",
@@ -105,7 +118,13 @@ REGISTRY: dict[str, BackendInfo] = {
 
 def is_installed(name: str) -> bool:
     info = _info(name)
-    return all(importlib.util.find_spec(package) is not None for package in info.requires)
+    if not all(importlib.util.find_spec(package) is not None for package in info.requires):
+        return False
+    if info.casadi_plugin is not None:
+        import casadi
+
+        return bool(casadi.has_conic(info.casadi_plugin))
+    return True
 
 
 def installed() -> list[str]:
@@ -125,7 +144,9 @@ def make_backend(
     info = _info(name)
     if not is_installed(name):
         raise SolverNotFound(
-            f"solver {name!r}: package {'/'.join(info.requires)} is not installed; "
+            f"solver {name!r}: package {'/'.join(info.requires)} "
+            f"{'(with its ' + info.casadi_plugin + ' plugin) ' if info.casadi_plugin else ''}"
+            "is not installed; "
             f"install it with: {info.install}"
         )
     module = importlib.import_module(f"mpcbench.solvers.{info.module}")
