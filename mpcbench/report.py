@@ -98,7 +98,10 @@ def _write_all(study: Study, results: list[RunResult], staging: Path) -> None:
         if result.trajectory is not None:
             t = result.trajectory
             name = f"{t.plant.name}__{result.scenario}__{result.controller.name}__{t.solver}.csv"
-            trajectory_frame(t).to_csv(staging / "trajectories" / name, index=False)
+            # 10 significant digits: far below any tolerance compared, half the size.
+            trajectory_frame(t).to_csv(
+                staging / "trajectories" / name, index=False, float_format="%.10g"
+            )
     (staging / "summary.md").write_text(summary_markdown(study, metrics))
     (staging / "manifest.json").write_text(json.dumps(manifest(study, results), indent=2) + "\n")
     _figures(results, staging / "figures")

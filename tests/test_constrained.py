@@ -297,3 +297,44 @@ def test_study_runs_one_row_per_backend_and_names_missing_solvers(monkeypatch) -
     data["controllers"][0]["solver_options"] = {"hildreth": {"sweeps": 3}}
     with pytest.raises(InputError, match="sweeps"):
         study_from_dict(data)
+
+
+def _output_bound_scenario(plant: Plant) -> Scenario:
+    # The speed reference 1.5 m/s lies above the speed bound 1.2 m/s from t = 1 s, so
+    # the output rows are active at the optimum (the input bounds are not).
+    bounds = {"ymin": [-1.0, -0.2], "ymax": [4.0, 0.4], "umin": [-1.0, -0.1], "umax": [2.0, 0.6]}
+    return Scenario.from_changes(
+        "output-bound",
+        plant,
+        3.0,
+        [(0.0, [0.0, 0.0]), (0.2, [1.5, 0.05])],
+        [(0.0, bounds), (1.0, {"ymax": [1.2, 0.4]})],
+    )
+
+
+@pytest.fixture(scope="module")
+def output_bound_reference() -> dict[str, Trajectory]:
+    pytest.importorskip("quadprog")
+    plant = get_plant("tape_transport")
+    scenario = _output_bound_scenario(plant)
+    return {
+        kind: _run(plant, scenario, kind, 10, [10.0, 100.0], "quadprog")
+        for kind in ("alamir", "wang")
+    }
+
+
+@pytest.mark.parametrize("kind", ["alamir", "wang"])
+@pytest.mark.parametrize("solver", DENSE)
+def test_backends_agree_with_active_output_bounds(
+    output_bound_reference, kind: str, solver: str
+) -> None:
+    plant = get_plant("tape_transport")
+    scenario = _output_bound_scenario(plant)
+    reference = output_bound_reference[kind]
+    at_bound = np.isclose(reference.y[12:, 0], 1.2, atol=1e-6)
+    assert at_bound.all(), "the speed should ride on its bound once it applies"
+    traj = _run(plant, scenario, kind, 10, [10.0, 100.0], solver)
+    assert run_metrics(traj)["failed_steps"] == 0
+    # y(10) is measured as the bound arrives; from k = 11 on the controller holds it.
+    assert np.all(traj.y[11:] <= traj.ymax[11:] + HARD_TOL)
+    assert np.max(np.abs(traj.u - reference.u)) <= AGREEMENT
