@@ -304,8 +304,9 @@ def test_e2e_trajectory_integrates_the_plant(
     u = frame[["u1", "u2"]].to_numpy()
     y = frame[["y1", "y2"]].to_numpy()
     A, B, C = np.array(A_2X2), np.array(B_2X2), np.array(C_2X2)
-    np.testing.assert_allclose(y, x @ C.T, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(x[1:], x[:-1] @ A.T + u[:-1] @ B.T, rtol=0, atol=1e-12)
+    # The CSV keeps 10 significant digits (report.write_results): a 1e-9 tolerance.
+    np.testing.assert_allclose(y, x @ C.T, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(x[1:], x[:-1] @ A.T + u[:-1] @ B.T, rtol=0, atol=1e-9)
     assert np.abs(u).max() > 0.1  # the reference step really moved the input
 
 
