@@ -103,8 +103,21 @@ def _write_all(study: Study, results: list[RunResult], staging: Path) -> None:
                 staging / "trajectories" / name, index=False, float_format="%.10g"
             )
     (staging / "summary.md").write_text(summary_markdown(study, metrics))
-    (staging / "manifest.json").write_text(json.dumps(manifest(study, results), indent=2) + "\n")
+    text = json.dumps(_strict_json(manifest(study, results)), indent=2, allow_nan=False)
+    (staging / "manifest.json").write_text(text + "\n")
     _figures(results, staging / "figures")
+
+
+def _strict_json(value: object) -> object:
+    """inf and NaN (unbounded increments, an unsettled output) as the strings "inf",
+    "-inf", "nan": JSON has no such numbers, and strict parsers reject Python's."""
+    if isinstance(value, dict):
+        return {k: _strict_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict_json(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return value
 
 
 def metrics_frame(results: list[RunResult]) -> pd.DataFrame:

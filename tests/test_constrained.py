@@ -8,10 +8,12 @@ in other coordinates, Wang 2009 ch. 1); KKT conditions checked by hand for Hildr
 
 from __future__ import annotations
 
+import json
 from functools import cache
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from mpcbench import solvers
@@ -338,3 +340,53 @@ def test_backends_agree_with_active_output_bounds(
     # y(10) is measured as the bound arrives; from k = 11 on the controller holds it.
     assert np.all(traj.y[11:] <= traj.ymax[11:] + HARD_TOL)
     assert np.max(np.abs(traj.u - reference.u)) <= AGREEMENT
+
+
+def test_study_outputs_one_row_per_backend_and_a_strict_json_manifest(tmp_path: Path) -> None:
+    from mpcbench.report import write_results
+    from mpcbench.run import run_study
+
+    data = {
+        "name": "baselines",
+        "plant": "tape_transport",
+        "controllers": [
+            {
+                "type": "wang",
+                "N": 5,
+                "q": [10.0, 100.0],
+                "r": [1.0, 1.0],
+                "solvers": ["quadprog", "hildreth"],
+            },
+            {"type": "relaxed", "N": 5, "alpha": 3.7, "reading": "bounded"},
+        ],
+        "scenarios": [
+            {
+                "name": "s",
+                "duration_s": 1.0,
+                "reference": [{"t": 0.0, "w": [1.0, 0.05]}],
+                "bounds": [
+                    {"t": 0.0, "ymin": [-1, -1], "ymax": [4, 1], "umin": [-1, -1], "umax": [2, 1]}
+                ],
+            }
+        ],
+    }
+    study = study_from_dict(data)
+    out = write_results(study, run_study(study, log=False), tmp_path / "baselines")
+    metrics = pd.read_csv(out / "metrics.csv")
+    assert list(zip(metrics["controller"], metrics["solver"], strict=True)) == [
+        ("relaxed", "closed-form"),
+        ("wang", "hildreth"),
+        ("wang", "quadprog"),
+    ]
+    summary = (out / "summary.md").read_text()
+    assert "| wang | hildreth | ok |" in summary and "| wang | quadprog | ok |" in summary
+
+    def reject(constant: str) -> None:
+        raise AssertionError(f"manifest.json holds the non-JSON constant {constant}")
+
+    manifest = json.loads((out / "manifest.json").read_text(), parse_constant=reject)
+    wang = next(r for r in manifest["runs"] if r["solver"] == "quadprog")
+    assert wang["parameters"]["dumax"] == ["inf", "inf"]  # no increment bound
+    assert wang["parameters"]["solver"]["package"] == "quadprog"
+    frame = pd.read_csv(out / "trajectories" / "tape_transport__s__wang__quadprog.csv")
+    assert {"iterations", "primal_residual", "solve_us"} <= set(frame.columns)
