@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from mpcbench.formulations.relaxed import DEFAULT_STUDY_READING, READINGS
 from mpcbench.model import InputError
 from mpcbench.report import metrics_frame, write_results
 from mpcbench.run import run_study
-from mpcbench.study import load_study
+from mpcbench.study import Timing, check_timing, load_study
 
 STUDIES_DIR = Path(__file__).resolve().parent.parent / "studies"
 PAPER_STUDIES = ("paper_tape.toml", "paper_jet.toml")
@@ -35,6 +36,18 @@ def main(argv: list[str] | None = None) -> int:
         help="list the named readings of the relaxed weights and exit",
     )
     parser.add_argument("--quiet", action="store_true", help="no per-run progress lines")
+    parser.add_argument(
+        "--repeat",
+        type=int,
+        metavar="K",
+        help="record every run K times and report the spread (default: the study's, 1)",
+    )
+    parser.add_argument(
+        "--warmup",
+        type=int,
+        metavar="W",
+        help="untimed warm-up steps before each recorded run (default: the study's, 5)",
+    )
     args = parser.parse_args(argv)
 
     if args.list_readings:
@@ -51,7 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     for study in studies:
         for warning in study.warnings:
             print(f"run-study: warning: {warning}", file=sys.stderr)
-        results = run_study(study, log=not args.quiet)
+        timing = _timing(study.timing, args.repeat, args.warmup)
+        if timing is None:
+            return 2
+        results = run_study(study, log=not args.quiet, timing=timing)
+        study = replace(study, timing=timing)
         out = write_results(study, results, args.results_dir / study.name)
         frame = metrics_frame(results)
         columns = [
@@ -72,6 +89,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n{study.name} -> {out}")
         print(frame[columns].to_string(index=False))
     return 0
+
+
+def _timing(default: Timing, repeat: int | None, warmup: int | None) -> Timing | None:
+    timing = Timing(
+        warmup_steps=default.warmup_steps if warmup is None else warmup,
+        repeat=default.repeat if repeat is None else repeat,
+    )
+    try:
+        check_timing(timing, "run-study --repeat/--warmup")
+    except InputError as exc:
+        print(f"run-study: error: {exc}", file=sys.stderr)
+        return None
+    return timing
 
 
 if __name__ == "__main__":

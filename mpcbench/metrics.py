@@ -191,9 +191,17 @@ def _sn_range(sn: np.ndarray) -> dict[str, float]:
 
 def _timing(traj: Trajectory) -> dict[str, float]:
     """Per-step controller time and its share of the whole loop's wall time."""
-    stats = timing_stats(traj.step_ns)
-    total_s = float(traj.total_s)
-    compute_s = stats["total_s"]
+    return repeat_timing([traj])
+
+
+def repeat_timing(runs: list[Trajectory]) -> dict[str, float]:
+    """Timing of one run repeated K times: per-step statistics over all K runs' steps;
+    compute_s, total_s (and so the share) the median over the runs; the spread of the
+    per-run medians. With K = 1 the spread columns equal the median."""
+    stats = timing_stats(np.concatenate([t.step_ns for t in runs]))
+    medians = [timing_stats(t.step_ns)["median_us"] for t in runs]
+    compute_s = float(np.median([timing_stats(t.step_ns)["total_s"] for t in runs]))
+    total_s = float(np.median([t.total_s for t in runs]))
     pct = 100.0 * compute_s / total_s if total_s > 0 else math.nan
     return {
         "step_us_median": stats["median_us"],
@@ -202,6 +210,10 @@ def _timing(traj: Trajectory) -> dict[str, float]:
         "compute_s": compute_s,
         "total_s": total_s,
         "compute_pct": pct,
+        "step_us_p99": stats["p99_us"],
+        "repeats": len(runs),
+        "step_us_median_min": float(np.min(medians)),
+        "step_us_median_max": float(np.max(medians)),
     }
 
 
@@ -216,8 +228,12 @@ def run_metrics(traj: Trajectory) -> dict[str, object]:
     per output (max over that output's steps; 0.0 when it has none, settling inf
     when a step never settles); max_viol_y, int_viol_y, max_viol_u, int_viol_u,
     viol_steps_y, viol_steps_u; sn_min, sn_max; step_us_median, step_us_p95,
-    step_us_max, compute_s, total_s, compute_pct; solve_us_median, solve_us_p95,
-    iterations_max, primal_residual_max (constrained MPC only, else NaN).
+    step_us_max, compute_s, total_s, compute_pct, step_us_p99, repeats,
+    step_us_median_min, step_us_median_max (spread over repeats, see repeat_timing);
+    solve_us_median, solve_us_p95, iterations_max, primal_residual_max,
+    update_us_median, wrapper_us_median (constrained MPC only, else NaN; wrapper is
+    the controller call minus the backend's update and solve: QP data from CasADi,
+    data and residual checks).
 
     An empty trajectory (diverged at step 0) still gives the full row so the CSV
     keeps its columns: tracking and timing metrics NaN (total_s stays the measured
@@ -256,22 +272,19 @@ def _solver_stats(traj: Trajectory) -> dict[str, object]:
         values = traj.extras.get(key)
         return np.asarray(values, dtype=float) if values is not None else np.array([])
 
-    solve_us, iterations, primal = (
-        column("solve_us"),
-        column("iterations"),
-        column("primal_residual"),
-    )
+    keys = ("solve_us_median", "solve_us_p95", "iterations_max", "primal_residual_max")
+    keys += ("update_us_median", "wrapper_us_median")
+    solve_us = column("solve_us")
     if not np.any(np.isfinite(solve_us)):
-        nan = math.nan
-        return {
-            "solve_us_median": nan,
-            "solve_us_p95": nan,
-            "iterations_max": nan,
-            "primal_residual_max": nan,
-        }
-    return {
-        "solve_us_median": float(np.nanmedian(solve_us)),
-        "solve_us_p95": float(np.nanpercentile(solve_us, 95)),
-        "iterations_max": float(np.nanmax(iterations)),
-        "primal_residual_max": float(np.nanmax(primal)),
-    }
+        return dict.fromkeys(keys, math.nan)
+    update_us = column("update_us")
+    wrapper_us = traj.step_ns / 1e3 - update_us - solve_us
+    values = (
+        np.nanmedian(solve_us),
+        np.nanpercentile(solve_us, 95),
+        np.nanmax(column("iterations")),
+        np.nanmax(column("primal_residual")),
+        np.nanmedian(update_us),
+        np.nanmedian(wrapper_us),
+    )
+    return {key: float(value) for key, value in zip(keys, values, strict=True)}

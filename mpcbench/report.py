@@ -244,6 +244,14 @@ def _status_cell(row: pd.Series) -> str:
     return str(row["status"])
 
 
+def _spread_cell(row: pd.Series) -> str:
+    repeats = row.get("repeats")
+    if repeats is None or not isinstance(repeats, int | float) or math.isnan(repeats):
+        return "-"
+    low, high = _fmt(row.get("step_us_median_min")), _fmt(row.get("step_us_median_max"))
+    return f"{low}-{high} ({int(repeats)} runs)"
+
+
 def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) -> list[str]:
     header = [
         "controller",
@@ -254,8 +262,11 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
         "share %",
         "step median us",
         "step p95 us",
+        "step p99 us",
         "step max us",
+        "medians over repeats us",
         "solve median us",
+        "wrapper median us",
         "iterations max",
     ]
     lines = [
@@ -274,8 +285,11 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
             _fmt(row.get("compute_pct")),
             _fmt(row.get("step_us_median")),
             _fmt(row.get("step_us_p95")),
+            _fmt(row.get("step_us_p99")),
             _fmt(row.get("step_us_max")),
+            _spread_cell(row),
             _fmt(row.get("solve_us_median")),
+            _fmt(row.get("wrapper_us_median")),
             _fmt(row.get("iterations_max")),
         ]
         lines.append("| " + " | ".join(map(str, cells)) + " |")
@@ -289,10 +303,7 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
                 _fmt(timing.compute_s),
                 _fmt(timing.compute_pct),
                 _fmt(timing.compute_s / timing.steps * 1e6),
-                "-",
-                "-",
-                "-",
-                "-",
+                *["-"] * 7,
             ]
             lines.append("| " + " | ".join(cells) + " |")
     lines += [
@@ -302,8 +313,10 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
         "figures, not runs of ours; their per-step median column is computing u / steps. "
         "For constrained MPC the step time is the whole controller call (QP data from "
         "CasADi, the solver, the residual checks); 'solve median' is the backend's solve "
-        "call alone. S_N of constrained MPC is that of its unconstrained gain (Wang: on "
-        "the augmented model).",
+        "call alone and 'wrapper' the controller call minus the backend's update and "
+        "solve. Warm-up steps are run untimed before each recorded run; S_N's eigenvalues "
+        "are computed outside the timed call. S_N of constrained MPC is that of its "
+        "unconstrained gain (Wang: on the augmented model).",
     ]
     return lines + [""]
 
@@ -343,7 +356,13 @@ def manifest(study: Study, results: list[RunResult]) -> dict[str, object]:
         "timing": {
             "clock": "time.perf_counter_ns around the controller call",
             "gc": "disabled in the loop",
-            "warmup_steps": 0,
+            "warmup_steps": study.timing.warmup_steps,
+            "warmup": "untimed closed-loop steps, then the controller is reset",
+            "repeat": study.timing.repeat,
+            "statistics": "per-step median/p95/p99/max pooled over the repeats; "
+            "compute_s and total_s the median over the repeats",
+            "S_N": "eigenvalues computed outside the timed call",
+            "warm_start": "per run in runs[].parameters.solver",
         },
         "plant": {
             "name": plant.name,

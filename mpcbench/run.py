@@ -6,9 +6,9 @@ import sys
 import traceback
 from dataclasses import dataclass
 
-from mpcbench.metrics import run_metrics
+from mpcbench.metrics import repeat_timing, run_metrics
 from mpcbench.simulate import Trajectory, simulate
-from mpcbench.study import ControllerSpec, Study
+from mpcbench.study import ControllerSpec, Study, Timing
 
 
 @dataclass
@@ -21,7 +21,9 @@ class RunResult:
     error: str = ""
 
 
-def run_study(study: Study, log: bool = True) -> list[RunResult]:
+def run_study(study: Study, log: bool = True, timing: Timing | None = None) -> list[RunResult]:
+    """Every (scenario, controller) of the study, timed as `timing` (default: the study's)."""
+    timing = timing or study.timing
     results = []
     for scenario in study.scenarios:
         for spec in study.controllers:
@@ -33,18 +35,25 @@ def run_study(study: Study, log: bool = True) -> list[RunResult]:
                     flush=True,
                     file=sys.stderr,
                 )
-            results.append(_run_one(study, scenario.name, spec))
+            results.append(_run_one(study, scenario.name, spec, timing))
             if log:
                 print(f" {results[-1].row['status']}", file=sys.stderr)
     return results
 
 
-def _run_one(study: Study, scenario_name: str, spec: ControllerSpec) -> RunResult:
+def _run_one(study: Study, scenario_name: str, spec: ControllerSpec, timing: Timing) -> RunResult:
+    """Record the run `timing.repeat` times, each with a fresh controller; the first
+    trajectory is kept, timing pools all, and the row says whether the repeats applied
+    the same inputs (repeat_u_max_diff)."""
     scenario = next(s for s in study.scenarios if s.name == scenario_name)
     try:
-        controller = spec.build(study.plant)
-        trajectory = simulate(study.plant, scenario, controller)
-        row = run_metrics(trajectory)
+        runs = []
+        for _ in range(timing.repeat):
+            controller = spec.build(study.plant)
+            runs.append(simulate(study.plant, scenario, controller, None, timing.warmup_steps))
+        trajectory = runs[0]
+        row = run_metrics(trajectory) | repeat_timing(runs)
+        row["repeat_u_max_diff"] = max(_input_difference(trajectory, t) for t in runs)
         return RunResult(scenario.name, spec, row, trajectory, controller.parameters())
     except Exception as exc:  # a failing run is recorded and the study goes on
         message = f"{type(exc).__name__}: {exc}"
@@ -59,3 +68,9 @@ def _run_one(study: Study, scenario_name: str, spec: ControllerSpec) -> RunResul
             "steps_requested": scenario.steps,
         }
         return RunResult(scenario.name, spec, row, None, dict(spec.settings), error=message)
+
+
+def _input_difference(first: Trajectory, other: Trajectory) -> float:
+    if first.u.shape != other.u.shape:
+        return float("inf")
+    return float(abs(first.u - other.u).max(initial=0.0))

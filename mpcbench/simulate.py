@@ -48,6 +48,7 @@ class Trajectory:
     q: np.ndarray | None
     r: np.ndarray | None
     total_s: float
+    warmup_steps: int = 0
     run_status: str = "ok"
     diverged_step: int | None = None
     message: str = ""
@@ -68,15 +69,20 @@ def simulate(
     scenario: Scenario,
     controller: Controller,
     simulated_plant: Plant | None = None,
+    warmup_steps: int = 0,
 ) -> Trajectory:
     """Run `scenario` in closed loop.
 
     `simulated_plant` (default: `plant`) is the system the loop integrates, so a
     mismatch study can give the controller the nominal model only. S_N uses the
     controller's model and is computed outside the timed call. Garbage collection
-    is off and BLAS is pinned to one thread during the loop.
+    is off and BLAS is pinned to one thread during the loop. With `warmup_steps`, the
+    controller first runs that many steps of the scenario untimed (first-call costs,
+    caches, JIT) and is then reset, so every step of the recorded run is counted.
     """
     true_plant = simulated_plant or plant
+    if warmup_steps:
+        _warm_up(true_plant, scenario, controller, min(warmup_steps, scenario.steps))
     K = scenario.steps
     n, nu, nr = plant.n, plant.nu, plant.nr
     x_log = np.zeros((K, n))
@@ -155,11 +161,31 @@ def simulate(
         q=q_log[rows] if has_weights else None,
         r=r_log[rows] if has_weights else None,
         total_s=total_s,
+        warmup_steps=warmup_steps,
         run_status=run_status,
         diverged_step=diverged_step,
         message=message,
         extras={key: values[rows] for key, values in diagnostics.items()},
     )
+
+
+def _warm_up(plant: Plant, scenario: Scenario, controller: Controller, steps: int) -> None:
+    """Untimed closed-loop steps; the recorded run resets the controller afterwards."""
+    controller.reset(
+        scenario.x0,
+        scenario.u0,
+        scenario.preview(0, controller.N, controller.preview),
+        _bounds(scenario, 0),
+    )
+    x = scenario.x0.copy()
+    with threadpool_limits(limits=1):
+        for k in range(steps):
+            result = controller.step(
+                x, scenario.preview(k, controller.N, controller.preview), _bounds(scenario, k)
+            )
+            if result.status == "diverged" or not np.all(np.isfinite(result.u)):
+                return
+            x = plant.A @ x + plant.B @ result.u
 
 
 def _bounds(scenario: Scenario, k: int) -> Bounds:

@@ -25,6 +25,9 @@
     Nc = 10                             # wang: control horizon (default N); dumin, dumax
     [controllers.solver_options.osqp]   # a backend's own options (tolerances, limits)
     eps_abs = 1e-9
+    [timing]                            # optional (DESIGN.md timing protocol)
+    warmup_steps = 5                    # untimed steps before each recorded run
+    repeat = 1                          # record each run K times; spread in metrics.csv
     [[scenarios]]
     name = "fig2"
     duration_s = 12.0
@@ -121,6 +124,34 @@ class ControllerSpec:
 
 
 @dataclass(frozen=True)
+class Timing:
+    """How runs are timed; `run-study --repeat/--warmup` override the study's values."""
+
+    warmup_steps: int = 5
+    """Untimed closed-loop steps before each recorded run (then the controller is reset)."""
+    repeat: int = 1
+    """Each run is recorded this many times; timing statistics pool all of them."""
+
+
+def timing_from_dict(data: object, where: str = "study.timing") -> Timing:
+    if not isinstance(data, dict):
+        raise InputError(f"{where}: expected a table with warmup_steps and/or repeat")
+    unknown = set(data) - {"warmup_steps", "repeat"}
+    if unknown:
+        raise InputError(f"{where}: unknown fields {sorted(unknown)}")
+    timing = Timing(**data)
+    check_timing(timing, where)
+    return timing
+
+
+def check_timing(timing: Timing, where: str) -> None:
+    for key, low in (("warmup_steps", 0), ("repeat", 1)):
+        value = getattr(timing, key)
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise InputError(f"{where}.{key}: expected an integer >= {low}, got {value!r}")
+
+
+@dataclass(frozen=True)
 class Study:
     name: str
     description: str
@@ -131,6 +162,7 @@ class Study:
     source: Path | None
     sha256: str
     warnings: tuple[str, ...] = field(default_factory=tuple)
+    timing: Timing = field(default_factory=lambda: Timing())
 
 
 def load_study(path: Path) -> Study:
@@ -147,7 +179,7 @@ def load_study(path: Path) -> Study:
 
 
 def study_from_dict(data: dict[str, Any], source: Path | None = None, sha256: str = "") -> Study:
-    known = {"name", "description", "plant", "paper", "controllers", "scenarios"}
+    known = {"name", "description", "plant", "paper", "controllers", "scenarios", "timing"}
     unknown = set(data) - known
     if unknown:
         raise InputError(
@@ -182,6 +214,7 @@ def study_from_dict(data: dict[str, Any], source: Path | None = None, sha256: st
         source=source,
         sha256=sha256,
         warnings=warnings,
+        timing=timing_from_dict(data.get("timing", {})),
     )
 
 

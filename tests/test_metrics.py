@@ -44,10 +44,16 @@ ROW_KEYS_1X1 = [
     "compute_s",
     "total_s",
     "compute_pct",
+    "step_us_p99",
+    "repeats",
+    "step_us_median_min",
+    "step_us_median_max",
     "solve_us_median",
     "solve_us_p95",
     "iterations_max",
     "primal_residual_max",
+    "update_us_median",
+    "wrapper_us_median",
 ]
 
 

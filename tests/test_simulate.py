@@ -81,6 +81,7 @@ def test_overflowing_weights_stop_the_run_cleanly() -> None:
     assert row["status"] == "diverged" and row["diverged_step"] == traj.diverged_step
     # Solver columns are NaN by definition for a law without a QP solver.
     solver_only = {"solve_us_median", "solve_us_p95", "iterations_max", "primal_residual_max"}
+    solver_only |= {"update_us_median", "wrapper_us_median"}
     numeric = [v for k, v in row.items() if isinstance(v, float) and k not in solver_only]
     assert not any(np.isnan(v) for v in numeric)  # no NaN; settling may be inf (not settled)
 

@@ -1,0 +1,1 @@
+"""Fast alternatives to the dense closed-form step (same problem, other algorithms)."""
