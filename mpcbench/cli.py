@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tomllib
 from dataclasses import replace
 from pathlib import Path
 
+from mpcbench import scaling
 from mpcbench.formulations.relaxed import DEFAULT_STUDY_READING, READINGS
 from mpcbench.model import InputError
-from mpcbench.report import metrics_frame, write_results
+from mpcbench.report import metrics_frame, write_suite_results
 from mpcbench.run import run_study
-from mpcbench.study import Timing, check_timing, load_study
+from mpcbench.scaling import Scaling
+from mpcbench.study import Study, Suite, Timing, check_timing, load_study_or_suite
 
 STUDIES_DIR = Path(__file__).resolve().parent.parent / "studies"
 PAPER_STUDIES = ("paper_tape.toml", "paper_jet.toml")
@@ -57,23 +60,33 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     paths = args.studies or [STUDIES_DIR / name for name in PAPER_STUDIES]
     try:
-        studies = [load_study(path) for path in paths]
+        loaded = [_load(path) for path in paths]
     except InputError as exc:
         print(f"run-study: error: {exc}", file=sys.stderr)
         return 2
-    for study in studies:
-        for warning in study.warnings:
-            print(f"run-study: warning: {warning}", file=sys.stderr)
-        timing = _timing(study.timing, args.repeat, args.warmup)
+    for item in loaded:
+        if isinstance(item, Scaling):
+            _run_scaling(item, args)
+            continue
+        timing = _timing(item.timing, args.repeat, args.warmup)
         if timing is None:
             return 2
-        results = run_study(study, log=not args.quiet, timing=timing)
-        study = replace(study, timing=timing)
-        out = write_results(study, results, args.results_dir / study.name)
+        suite = item if isinstance(item, Suite) else None
+        parts = []
+        for study in item.studies if isinstance(item, Suite) else (item,):
+            for warning in study.warnings:
+                print(f"run-study: warning: {warning}", file=sys.stderr)
+            results = run_study(study, log=not args.quiet, timing=timing)
+            parts.append((replace(study, timing=timing), results))
+        if suite is not None:
+            suite = replace(suite, timing=timing)
+        out = write_suite_results(suite, parts, args.results_dir / item.name)
+        results = [r for _, rs in parts for r in rs]
         frame = metrics_frame(results)
         columns = [
             c
             for c in (
+                "plant",
                 "scenario",
                 "controller",
                 "solver",
@@ -86,9 +99,33 @@ def main(argv: list[str] | None = None) -> int:
             )
             if c in frame
         ]
-        print(f"\n{study.name} -> {out}")
+        print(f"\n{item.name} -> {out}")
         print(frame[columns].to_string(index=False))
     return 0
+
+
+def _load(path: Path) -> Study | Suite | Scaling:
+    """A study, a suite of studies, or a scaling benchmark (`kind = "scaling"`)."""
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        data = {}  # load_study_or_suite gives the precise error
+    if scaling.is_scaling_file(data):
+        return scaling.load_scaling(path)
+    return load_study_or_suite(path)
+
+
+def _run_scaling(spec: Scaling, args: argparse.Namespace) -> None:
+    timing = {**spec.timing}
+    if args.repeat is not None:
+        timing["repeat"] = args.repeat
+    if args.warmup is not None:
+        timing["warmup_steps"] = args.warmup
+    spec = replace(spec, timing=timing)
+    frame, _ = scaling.run_scaling(spec, log=not args.quiet)
+    out = scaling.write_scaling(spec, frame, args.results_dir / spec.name)
+    print(f"\n{spec.name} -> {out}")
+    print(scaling.growth_exponents(frame).to_string(index=False))
 
 
 def _timing(default: Timing, repeat: int | None, warmup: int | None) -> Timing | None:

@@ -26,7 +26,7 @@ from mpcbench import solvers
 from mpcbench.paper import PAPER_CASES, PaperCase
 from mpcbench.run import RunResult
 from mpcbench.simulate import Trajectory
-from mpcbench.study import Study
+from mpcbench.study import Study, Suite
 
 PACKAGES = (
     "mpcbench",
@@ -77,12 +77,21 @@ def trajectory_frame(traj: Trajectory) -> pd.DataFrame:
 
 
 def write_results(study: Study, results: list[RunResult], out_dir: Path) -> Path:
+    """Write one study's results to out_dir, all or nothing."""
+    return write_suite_results(None, [(study, results)], out_dir)
+
+
+def write_suite_results(
+    suite: Suite | None, parts: list[tuple[Study, list[RunResult]]], out_dir: Path
+) -> Path:
+    """Write one or more studies' results into one folder (a suite such as bench_paper:
+    metrics.csv has all rows, summary.md one section per study)."""
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     staging = out_dir.parent / f".{out_dir.name}.tmp"
     shutil.rmtree(staging, ignore_errors=True)
     try:
-        _write_all(study, results, staging)
+        _write_all(suite, parts, staging)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
@@ -90,11 +99,13 @@ def write_results(study: Study, results: list[RunResult], out_dir: Path) -> Path
     return out_dir
 
 
-def _write_all(study: Study, results: list[RunResult], staging: Path) -> None:
+def _write_all(
+    suite: Suite | None, parts: list[tuple[Study, list[RunResult]]], staging: Path
+) -> None:
     (staging / "trajectories").mkdir(parents=True)
-    metrics = metrics_frame(results)
-    metrics.to_csv(staging / "metrics.csv", index=False)
-    for result in results:
+    all_results = [r for _, results in parts for r in results]
+    metrics_frame(all_results).to_csv(staging / "metrics.csv", index=False)
+    for result in all_results:
         if result.trajectory is not None:
             t = result.trajectory
             name = f"{t.plant.name}__{result.scenario}__{result.controller.name}__{t.solver}.csv"
@@ -102,10 +113,25 @@ def _write_all(study: Study, results: list[RunResult], staging: Path) -> None:
             trajectory_frame(t).to_csv(
                 staging / "trajectories" / name, index=False, float_format="%.10g"
             )
-    (staging / "summary.md").write_text(summary_markdown(study, metrics))
-    text = json.dumps(_strict_json(manifest(study, results)), indent=2, allow_nan=False)
+    summaries = [summary_markdown(study, metrics_frame(results)) for study, results in parts]
+    manifests = [manifest(study, results) for study, results in parts]
+    if suite is None:
+        summary, record = summaries[0], manifests[0]
+    else:
+        summary = "\n".join(
+            [f"# Suite `{suite.name}`", "", suite.description, ""]
+            + ["#" + section for section in summaries]
+        )
+        record = {
+            "suite": suite.name,
+            "suite_file": str(suite.source),
+            "suite_sha256": suite.sha256,
+            "studies": manifests,
+        }
+    (staging / "summary.md").write_text(summary)
+    text = json.dumps(_strict_json(record), indent=2, allow_nan=False)
     (staging / "manifest.json").write_text(text + "\n")
-    _figures(results, staging / "figures")
+    _figures(all_results, staging / "figures")
 
 
 def _strict_json(value: object) -> object:
@@ -140,13 +166,13 @@ def _figures(results: list[RunResult], folder: Path) -> None:
     from mpcbench.figures import trajectory_figure
 
     folder.mkdir()
-    drawn: set[tuple[str, str]] = set()
+    drawn: set[tuple[str, str, str]] = set()
     for result in results:
         if result.trajectory is not None:
             t = result.trajectory
             # Backends of one constrained controller agree (tests/test_constrained.py):
             # one figure per controller keeps results/ small; every trajectory CSV stays.
-            key = (result.scenario, result.controller.name)
+            key = (t.plant.name, result.scenario, result.controller.name)
             if result.controller.solver is not None and key in drawn:
                 continue
             drawn.add(key)
@@ -321,16 +347,9 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
     return lines + [""]
 
 
-def manifest(study: Study, results: list[RunResult]) -> dict[str, object]:
-    plant = study.plant
-
-    def matrix(m: np.ndarray | None) -> list[list[float]] | None:
-        return None if m is None else np.asarray(m).tolist()
-
+def environment() -> dict[str, object]:
+    """Where and with what the numbers were made: commit, CPU, BLAS, package versions."""
     return {
-        "study": study.name,
-        "study_file": str(study.source) if study.source else None,
-        "study_sha256": study.sha256,
         "git_commit": _git_commit(),
         "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "command": sys.argv,
@@ -352,6 +371,20 @@ def manifest(study: Study, results: list[RunResult]) -> dict[str, object]:
             },
         },
         "packages": _versions(),
+    }
+
+
+def manifest(study: Study, results: list[RunResult]) -> dict[str, object]:
+    plant = study.plant
+
+    def matrix(m: np.ndarray | None) -> list[list[float]] | None:
+        return None if m is None else np.asarray(m).tolist()
+
+    return {
+        "study": study.name,
+        "study_file": str(study.source) if study.source else None,
+        "study_sha256": study.sha256,
+        **environment(),
         "qp_backends": {"installed": solvers.installed(), "missing": solvers.missing()},
         "timing": {
             "clock": "time.perf_counter_ns around the controller call",

@@ -10,6 +10,7 @@
     alpha = 3.7
     reading = "bounded"                 # from READINGS, or {base = ..., field = ...};
                                         # default "paper-literal"
+    path = "dense"                      # or "riccati", "compiled", or a list: one run each
     [[controllers]]
     type = "alamir"                     # constrained MPC: "alamir" (condensed),
                                         # "alamir-sparse" (multi-stage, for HPIPM), "wang"
@@ -48,13 +49,14 @@ from __future__ import annotations
 import hashlib
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from mpcbench import solvers
 from mpcbench.controllers.base import Controller
 from mpcbench.controllers.constrained import ConstrainedMPC
+from mpcbench.controllers.relaxed import PATHS as RELAXED_PATHS
 from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
 from mpcbench.formulations.qp import QPFormulation
 from mpcbench.formulations.relaxed import reading_from_spec
@@ -66,7 +68,7 @@ CONSTRAINED_TYPES = ("alamir", "alamir-sparse", "wang")
 CONTROLLER_TYPES = ("relaxed", "unconstrained", *CONSTRAINED_TYPES)
 COMMON_FIELDS = {"type", "name", "N"}
 TYPE_FIELDS = {
-    "relaxed": {"alpha", "reading"},
+    "relaxed": {"alpha", "reading", "path"},
     "unconstrained": {"q", "r", "preview"},
 }
 CONSTRAINED_FIELDS = {
@@ -110,6 +112,7 @@ class ControllerSpec:
                 _horizon(s, self.name),
                 _setting(s, "alpha", self.name),
                 reading_from_spec(s.get("reading", "paper-literal")),
+                path=s.get("path", "dense"),
             )
         else:
             controller = ConstantWeightMPC(
@@ -165,8 +168,34 @@ class Study:
     timing: Timing = field(default_factory=lambda: Timing())
 
 
+@dataclass(frozen=True)
+class Suite:
+    """Several studies run with one timing and written to one results folder:
+
+    name = "bench_paper"
+    description = "..."
+    suite = ["paper_tape.toml", "paper_jet.toml"]   # paths relative to this file
+    [timing]
+    repeat = 5
+    """
+
+    name: str
+    description: str
+    studies: tuple[Study, ...]
+    timing: Timing
+    source: Path
+    sha256: str
+
+
 def load_study(path: Path) -> Study:
     """Read and validate a study file; raise InputError naming the bad field."""
+    loaded = load_study_or_suite(path)
+    if isinstance(loaded, Suite):
+        raise InputError(f"study file {path}: is a suite (it has a 'suite' list)")
+    return loaded
+
+
+def load_study_or_suite(path: Path) -> Study | Suite:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"study file {path} does not exist")
@@ -175,7 +204,32 @@ def load_study(path: Path) -> Study:
         data = tomllib.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise InputError(f"study file {path}: not valid TOML: {exc}") from exc
-    return study_from_dict(data, source=path, sha256=hashlib.sha256(raw).hexdigest())
+    sha256 = hashlib.sha256(raw).hexdigest()
+    if "suite" in data:
+        return _suite(data, path, sha256)
+    return study_from_dict(data, source=path, sha256=sha256)
+
+
+def _suite(data: dict[str, Any], source: Path, sha256: str) -> Suite:
+    unknown = set(data) - {"name", "description", "suite", "timing", "relaxed_paths"}
+    if unknown:
+        raise InputError(f"suite: unknown fields {sorted(unknown)}")
+    files = data["suite"]
+    if not isinstance(files, list) or not files or not all(isinstance(f, str) for f in files):
+        raise InputError("suite.suite: expected a non-empty list of study file paths")
+    timing = timing_from_dict(data.get("timing", {}), "suite.timing")
+    studies = tuple(replace(load_study(source.parent / f), timing=timing) for f in files)
+    if "relaxed_paths" in data:
+        studies = tuple(_with_paths(s, data["relaxed_paths"]) for s in studies)
+    _unique([s.name for s in studies], "suite.suite (study names)")
+    return Suite(
+        name=_check_name(_required(data, "name", "suite"), "suite.name"),
+        description=str(data.get("description", "")),
+        studies=studies,
+        timing=timing,
+        source=source,
+        sha256=sha256,
+    )
 
 
 def study_from_dict(data: dict[str, Any], source: Path | None = None, sha256: str = "") -> Study:
@@ -286,6 +340,8 @@ def _controllers(spec: dict[str, Any], index: int) -> tuple[list[ControllerSpec]
         raise InputError(f"{where}: unknown fields {sorted(unknown)} for type {kind!r}")
     settings = {k: v for k, v in spec.items() if k not in ("type", "name")}
     name = _check_name(spec.get("name", kind), f"{where}.name")
+    if kind == "relaxed":
+        return _relaxed_specs(name, settings, where), []
     if kind not in CONSTRAINED_TYPES:
         return [ControllerSpec(name=name, type=kind, settings=settings)], []
     names, warnings = _backend_names(settings.get("solvers", "installed"), kind, where)
@@ -297,6 +353,38 @@ def _controllers(spec: dict[str, Any], index: int) -> tuple[list[ControllerSpec]
         raise InputError(f"{where}.solver_options: {unused} are not among the solvers {names}")
     specs = [ControllerSpec(name=name, type=kind, settings=settings, solver=b) for b in names]
     return specs, [f"controller {name}: {w}" for w in warnings]
+
+
+def _with_paths(study: Study, paths: Any) -> Study:
+    """The study with each relaxed controller run on every path of `paths`."""
+    controllers: list[ControllerSpec] = []
+    for spec in study.controllers:
+        if spec.type != "relaxed":
+            controllers.append(spec)
+            continue
+        specs = _relaxed_specs(spec.name, {**spec.settings, "path": paths}, "suite.relaxed_paths")
+        for expanded in specs:
+            _as_input_error(f"controllers ({spec.name})", expanded.build, study.plant)
+        controllers += specs
+    return replace(study, controllers=tuple(controllers))
+
+
+def _relaxed_specs(name: str, settings: dict[str, Any], where: str) -> list[ControllerSpec]:
+    """One spec per numeric path (`path = "dense"` or a list of paths)."""
+    paths = settings.get("path", "dense")
+    paths = [paths] if isinstance(paths, str) else paths
+    if not isinstance(paths, list) or not paths or any(p not in RELAXED_PATHS for p in paths):
+        raise InputError(f"{where}.path: expected one or a list of {list(RELAXED_PATHS)}")
+    _unique(paths, f"{where}.path")
+    return [
+        ControllerSpec(
+            name=name,
+            type="relaxed",
+            settings={**settings, "path": p},
+            solver=RELAXED_PATHS[p] if len(paths) > 1 else None,
+        )
+        for p in paths
+    ]
 
 
 def _backend_names(value: Any, kind: str, where: str) -> tuple[list[str], list[str]]:

@@ -1,35 +1,63 @@
 """The relaxed-cost law (eqs. 13-15, 18-21) and its constant-weight special case.
 
-The numeric step keeps C Psi, C Phi and the move-difference matrix D from setup;
-per step it only forms H and f from the new diagonal weights and does one
-Cholesky solve. The weights come from the CasADi Function of eqs. 18-21, called
+Per step only the nr + nu diagonal weights change, so the relaxed law has three
+interchangeable numeric paths (the `solver` column names them):
+
+- "closed-form" (dense): H and F1 as affine combinations of matrices fixed at setup,
+  then one LAPACK posv (fastpaths/dense.py);
+- "closed-form-riccati": a backward Riccati recursion on [x; u_prev], O(N) in the
+  horizon (fastpaths/riccati.py);
+- "closed-form-compiled": weights and the Riccati recursion generated to C by CasADi,
+  compiled and called through a bound buffer (fastpaths/compiled.py). Without a C
+  compiler it falls back to the dense path with one message.
+
+The weights of the numpy paths come from the CasADi Function of eqs. 18-21, called
 through a bound buffer (no per-call argument conversion).
 """
 
 from __future__ import annotations
+
+import math
+import sys
 
 import numpy as np
 import scipy.linalg
 
 from mpcbench.casadi_call import BufferedFunction
 from mpcbench.controllers.base import Bounds, StepResult
+from mpcbench.fastpaths.dense import DensePath
 from mpcbench.formulations.relaxed import Reading, weights_function
-from mpcbench.model import InputError, Plant, as_vector, prediction_matrices
+from mpcbench.model import InputError, Plant, as_vector
+
+PATHS = {
+    "dense": "closed-form",
+    "riccati": "closed-form-riccati",
+    "compiled": "closed-form-compiled",
+}
+"""Numeric path of the relaxed law -> its name in the solver column."""
 
 
-class _QuadraticLaw:
-    """Shared numeric core: given diagonal q, r, minimise J and return u(k) and K_N."""
+class ConstantWeightMPC:
+    """The paper's cost with constant diagonal Q, R: the unconstrained MPC of eq. 14.
 
+    Constant weights: H, F1 and the Cholesky factor are built once at setup."""
+
+    name = "unconstrained"
     solver = "closed-form"
 
-    def __init__(self, plant: Plant, N: int, preview: bool) -> None:
-        self.plant = plant
-        self.N = N
-        self.preview = preview
-        self.prediction = prediction_matrices(plant, N)
-        pr = self.prediction
-        self._CPsi_T = pr.CPsi.T.copy()
-        self._D_T = pr.D.T.copy()
+    def __init__(self, plant: Plant, N: int, q: object, r: object, preview: bool = False) -> None:
+        self.plant, self.N, self.preview = plant, N, preview
+        self.q = as_vector(q, "controller.q", plant.nr)
+        self.r = as_vector(r, "controller.r", plant.nu)
+        if np.any(self.q < 0) or np.any(self.r <= 0):
+            raise InputError(
+                "controller.q, controller.r: expected q >= 0 and r > 0 (H positive definite)"
+            )
+        self._dense = DensePath(plant, N)
+        H, F1 = self._dense.hessian(self.q, self.r)
+        self._factor = scipy.linalg.cho_factor(H)
+        self._HinvF1 = scipy.linalg.cho_solve(self._factor, F1)
+        self._K_N = self._HinvF1[: plant.nu].copy()
         self.u_prev = np.zeros(plant.nu)
 
     def reset(
@@ -41,67 +69,10 @@ class _QuadraticLaw:
     ) -> None:
         self.u_prev = np.array(u0, dtype=float)
 
-    def _assemble(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """H, F1 and -F2 / 2 of eq. 13 for diagonal weights q, r (the weight-dependent part)."""
-        pr = self.prediction
-        CPsi_T_Q = self._CPsi_T * np.tile(q, self.N)
-        H = 2.0 * (CPsi_T_Q @ pr.CPsi + (self._D_T * np.tile(r, self.N)) @ pr.D)
-        return H, 2.0 * CPsi_T_Q @ pr.CPhi, CPsi_T_Q
-
-    def _gradient(
-        self,
-        x: np.ndarray,
-        w_tilde: np.ndarray,
-        r: np.ndarray,
-        F1: np.ndarray,
-        CPsi_T_Q: np.ndarray,
-    ) -> np.ndarray:
-        """f = F1 x + F2 w~ + F3 u_p."""
-        f = F1 @ x - 2.0 * CPsi_T_Q @ w_tilde.reshape(-1)
-        f[: self.plant.nu] -= 2.0 * r * self.u_prev
-        return f
-
-    def _solve(
-        self, x: np.ndarray, w_tilde: np.ndarray, q: np.ndarray, r: np.ndarray
-    ) -> StepResult:
-        H, F1, CPsi_T_Q = self._assemble(q, r)
-        f = self._gradient(x, w_tilde, r, F1, CPsi_T_Q)
-        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(f))):
-            return StepResult(self.u_prev.copy(), "diverged", q=q, r=r, message="non-finite H or f")
-        rhs = np.column_stack([f, F1])
-        nu = self.plant.nu
-        try:
-            factor = scipy.linalg.cho_factor(H, check_finite=False)
-            solution, status = scipy.linalg.cho_solve(factor, rhs, check_finite=False), "ok"
-        except np.linalg.LinAlgError:
-            # H is positive definite in exact arithmetic (r > 0), but weights spanning
-            # more than ~1e16 make Cholesky fail; the least-squares solve still gives
-            # the minimiser to the accuracy the data allow. The step is flagged.
-            solution, status = scipy.linalg.lstsq(H, rhs, check_finite=False)[0], "ill-conditioned"
-        return StepResult(-solution[:nu, 0], status, K_N=solution[:nu, 1:], q=q, r=r)
-
-
-class ConstantWeightMPC(_QuadraticLaw):
-    """The paper's cost with constant diagonal Q, R: the unconstrained MPC of eq. 14."""
-
-    name = "unconstrained"
-
-    def __init__(self, plant: Plant, N: int, q: object, r: object, preview: bool = False) -> None:
-        super().__init__(plant, N, preview)
-        self.q = as_vector(q, "controller.q", plant.nr)
-        self.r = as_vector(r, "controller.r", plant.nu)
-        if np.any(self.q < 0) or np.any(self.r <= 0):
-            raise InputError(
-                "controller.q, controller.r: expected q >= 0 and r > 0 (H positive definite)"
-            )
-        # Constant weights: H, F1 and the factorisation do not change, so build them once.
-        H, self._F1, self._CPsi_T_Q = self._assemble(self.q, self.r)
-        self._factor = scipy.linalg.cho_factor(H)
-        self._K_N = scipy.linalg.cho_solve(self._factor, self._F1)[: plant.nu]
-
     def step(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> StepResult:
-        f = self._gradient(x, w_tilde, self.r, self._F1, self._CPsi_T_Q)
-        u = -scipy.linalg.cho_solve(self._factor, f, check_finite=False)[: self.plant.nu]
+        g = self._dense.linear_term(self.q, self.r, self.u_prev, w_tilde)
+        u = -(scipy.linalg.cho_solve(self._factor, g, check_finite=False)[: self.plant.nu])
+        u -= self._K_N @ x
         self.u_prev = u
         return StepResult(u, "ok", K_N=self._K_N, q=self.q, r=self.r)
 
@@ -115,7 +86,7 @@ class ConstantWeightMPC(_QuadraticLaw):
         }
 
 
-class RelaxedMPC(_QuadraticLaw):
+class RelaxedMPC:
     """The paper's law: Q, R recomputed every step from inverse-distance terms.
 
     History before k = 0 is taken as at rest: y(-1) = y(0), u(-1) = u(-2) = u(-3) = u0.
@@ -123,13 +94,31 @@ class RelaxedMPC(_QuadraticLaw):
 
     name = "relaxed"
 
-    def __init__(self, plant: Plant, N: int, alpha: float, reading: Reading) -> None:
-        super().__init__(plant, N, reading.preview)
+    def __init__(
+        self, plant: Plant, N: int, alpha: float, reading: Reading, path: str = "dense"
+    ) -> None:
         if not (np.isfinite(alpha) and alpha > 0):
             raise InputError(f"controller.alpha: expected a positive number, got {alpha!r}")
+        if path not in PATHS:
+            raise InputError(f"controller.path: expected one of {list(PATHS)}, got {path!r}")
+        self.plant, self.N, self.preview = plant, N, reading.preview
         self.alpha = float(alpha)
         self.reading = reading
         self.weights = BufferedFunction(weights_function(plant.nr, plant.nu, reading))
+        self._dense = DensePath(plant, N)
+        self._compiled = None
+        self._riccati = None
+        self.path = path
+        if path == "riccati":
+            from mpcbench.fastpaths.riccati import RiccatiPath
+
+            self._riccati = RiccatiPath(plant, N)
+        elif path == "compiled":
+            self._compiled = _compiled_or_none(plant, N, reading)
+            if self._compiled is None:
+                self.path = "dense"
+        self.solver = PATHS[self.path]
+        self.u_prev = np.zeros(plant.nu)
         self.u_history = [self.u_prev] * 3
         self.y_prev: np.ndarray | None = None
 
@@ -140,7 +129,7 @@ class RelaxedMPC(_QuadraticLaw):
         w_tilde: np.ndarray | None = None,
         bounds: Bounds | None = None,
     ) -> None:
-        super().reset(x0, u0)
+        self.u_prev = np.array(u0, dtype=float)
         self.u_history = [self.u_prev.copy()] * 3
         self.y_prev = None
 
@@ -148,32 +137,41 @@ class RelaxedMPC(_QuadraticLaw):
         y = self.plant.C @ x
         y_prev = y if self.y_prev is None else self.y_prev
         u1, u2, u3 = self.u_history
-        q, r = self.weights(
-            y,
-            y_prev,
-            u1,
-            u2,
-            u3,
-            w_tilde[0],
-            bounds.ymin,
-            bounds.ymax,
-            bounds.umin,
-            bounds.umax,
-            self.alpha,
-        )
-        q, r = q.copy(), r.copy()
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(r))):
-            return StepResult(
-                self.u_prev.copy(), "diverged", q=q, r=r, message="non-finite weights"
+        if self._compiled is not None:
+            u, K_N, q, r = self._compiled.step(
+                x, y_prev, u1, u2, u3, w_tilde, *_bounds(bounds), self.alpha
             )
-        result = self._solve(x, w_tilde, q, r)
-        if result.status != "diverged":
-            if self.reading.saturate_input:
-                result.u = np.clip(result.u, bounds.umin, bounds.umax)
-            self.u_prev = result.u
-            self.u_history = [result.u, u1, u2]
-            self.y_prev = y
-        return result
+            status = "ok"
+        else:
+            q, r = (
+                v.copy()
+                for v in self.weights(
+                    y, y_prev, u1, u2, u3, w_tilde[0], *_bounds(bounds), self.alpha
+                )
+            )
+            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(r))):
+                return StepResult(u1.copy(), "diverged", q=q, r=r, message="non-finite weights")
+            u, K_N, status = self._solve(q, r, x, u1, w_tilde)
+        if not math.isfinite(u.sum() + K_N.sum()):
+            return StepResult(u1.copy(), "diverged", q=q, r=r, message="non-finite input")
+        if self.reading.saturate_input:
+            u = np.minimum(np.maximum(u, bounds.umin), bounds.umax)
+        self.u_prev = u
+        self.u_history = [u, u1, u2]
+        self.y_prev = y
+        return StepResult(u, status, K_N=K_N, q=q, r=r)
+
+    def _solve(
+        self, q: np.ndarray, r: np.ndarray, x: np.ndarray, u_prev: np.ndarray, w: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, str]:
+        if self._riccati is not None:
+            try:
+                u, K_N = self._riccati.solve(q, r, x, u_prev, w)
+                if np.all(np.isfinite(u)) and np.all(np.isfinite(K_N)):
+                    return u, K_N, "ok"
+            except np.linalg.LinAlgError:
+                pass  # the dense path flags the step and solves by least squares
+        return self._dense.solve(q, r, x, u_prev, w)
 
     def parameters(self) -> dict[str, object]:
         return {
@@ -181,4 +179,21 @@ class RelaxedMPC(_QuadraticLaw):
             "N": self.N,
             "alpha": self.alpha,
             "reading": self.reading.as_dict(),
+            "path": self.path,
         }
+
+
+def _bounds(bounds: Bounds) -> tuple[np.ndarray, ...]:
+    return bounds.ymin, bounds.ymax, bounds.umin, bounds.umax
+
+
+def _compiled_or_none(plant: Plant, N: int, reading: Reading) -> object | None:
+    from mpcbench.fastpaths.compiled import CompiledPath, CompilerUnavailable
+
+    try:
+        return CompiledPath(plant, N, reading)
+    except CompilerUnavailable as exc:
+        print(
+            f"relaxed law: compiled path unavailable ({exc}); using the dense path", file=sys.stderr
+        )
+        return None

@@ -34,9 +34,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from mpcbench.casadi_call import BufferedFunction
 from mpcbench.formulations.relaxed import Reading, weights_function
-from mpcbench.model import Plant
+from mpcbench.model import InputError, Plant
 
 FUNCTION_NAME = "relaxed_step"
 INPUT_NAMES = [
@@ -82,7 +81,9 @@ def find_compiler() -> list[str]:
         return [path, *argv[1:]]
     path = shutil.which("gcc") or shutil.which("cc")
     if path is None:
-        raise CompilerUnavailable("compiled fast path: no C compiler found (set CC, or install gcc)")
+        raise CompilerUnavailable(
+            "compiled fast path: no C compiler found (set CC, or install gcc)"
+        )
     return [path]
 
 
@@ -146,7 +147,7 @@ def relaxed_step_function(plant: Plant, N: int, reading: Reading) -> ca.Function
     """
     n, nu, nr = plant.n, plant.nu, plant.nr
     if not (isinstance(N, int | np.integer) and N >= 1):
-        raise ValueError(f"horizon N: expected a positive integer, got {N!r}")
+        raise InputError(f"horizon N: expected a positive integer, got {N!r}")
     N = int(N)
     A, B, C = (ca.sparsify(ca.DM(M)) for M in (plant.A, plant.B, plant.C))
     x = ca.SX.sym("x", n)
@@ -201,9 +202,7 @@ def generate_source(function: ca.Function) -> str:
 # --- the compiled path -------------------------------------------------------------------
 
 
-def cache_key(
-    plant: Plant, N: int, reading: Reading, source: str, flags: tuple[str, ...]
-) -> str:
+def cache_key(plant: Plant, N: int, reading: Reading, source: str, flags: tuple[str, ...]) -> str:
     """sha256 over the plant matrices (shape, dtype, bytes), N, the reading, the CasADi
     version, the generated source and the optimisation flags."""
     digest = hashlib.sha256()
@@ -223,20 +222,20 @@ def compile_shared(source: str, target: Path, flags: tuple[str, ...]) -> None:
     Raises CompilerUnavailable when no compiler is found or compilation fails.
     """
     compiler = find_compiler()
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as build:
-        c_file = Path(build) / f"{FUNCTION_NAME}.c"
-        so_file = Path(build) / target.name
-        c_file.write_text(source)
-        command = [*compiler, *flags, "-shared", "-fPIC", "-o", str(so_file), str(c_file), "-lm"]
-        try:
-            done = subprocess.run(command, capture_output=True, text=True, check=False)
-        except OSError as exc:
-            raise CompilerUnavailable(f"compiled fast path: cannot run {compiler[0]}: {exc}") from exc
-        if done.returncode != 0 or not so_file.is_file():
-            detail = (done.stderr.strip().splitlines() or [f"exit status {done.returncode}"])[0]
-            raise CompilerUnavailable(f"compiled fast path: {compiler[0]} failed: {detail}")
-        os.replace(so_file, target)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as build:
+            c_file = Path(build) / f"{FUNCTION_NAME}.c"
+            so_file = Path(build) / target.name
+            c_file.write_text(source)
+            command = [*compiler, *flags, "-shared", "-fPIC", "-o", str(so_file), str(c_file)]
+            done = subprocess.run([*command, "-lm"], capture_output=True, text=True, check=False)
+            if done.returncode != 0 or not so_file.is_file():
+                lines = done.stderr.strip().splitlines() or [f"exit status {done.returncode}"]
+                raise CompilerUnavailable(f"compiled fast path: {compiler[0]} failed: {lines[0]}")
+            os.replace(so_file, target)
+    except OSError as exc:  # cannot run the compiler, or the cache directory is not writable
+        raise CompilerUnavailable(f"compiled fast path: cannot build {target}: {exc}") from exc
 
 
 class CompiledPath:
@@ -277,11 +276,25 @@ class CompiledPath:
             raise CompilerUnavailable(
                 f"compiled fast path: cannot load {self.so_path}: {first}"
             ) from exc
-        self._call = BufferedFunction(external)
-        u, K, q, r = self._call._outputs
-        n, nu = plant.n, plant.nu
-        if (u.size, K.size, q.size, r.size) != (nu, nu * n, plant.nr, nu):
-            raise CompilerUnavailable(f"compiled fast path: {self.so_path} has unexpected outputs")
+        n, nu, nr = plant.n, plant.nu, plant.nr
+        sizes_in = [n, nr, nu, nu, nu, self.N * nr, nr, nr, nu, nu, 1]
+        sizes_out = [nu, nu * n, nr, nu]
+        if [external.nnz_in(i) for i in range(external.n_in())] != sizes_in or [
+            external.nnz_out(i) for i in range(external.n_out())
+        ] != sizes_out:
+            raise CompilerUnavailable(f"compiled fast path: {self.so_path} has unexpected layout")
+        # Bound once, as in casadi_call.BufferedFunction; a call then costs the copies in,
+        # the C code and (by default) the copies out.
+        self._inputs = [np.zeros(size) for size in sizes_in]
+        self._outputs = [np.zeros(size) for size in sizes_out]
+        self._buffer, self._trigger = external.buffer()
+        for i, array in enumerate(self._inputs):
+            self._buffer.set_arg(i, memoryview(array))
+        for i, array in enumerate(self._outputs):
+            self._buffer.set_res(i, memoryview(array))
+        self._w_stacked = self._inputs[5]
+        self._w_rows = self._w_stacked.reshape(self.N, nr)
+        u, K, q, r = self._outputs
         # CasADi stores the dense nu x n output column-major: K[i, j] = buffer[j * nu + i].
         views = (u.view(), K.reshape(n, nu).T, q.view(), r.view())
         for view in views:
@@ -309,19 +322,22 @@ class CompiledPath:
         Returns fresh arrays; with copy=False, read-only views of the output buffers that
         the next call overwrites. u is unsaturated; non-finite weights come back as they are.
         """
-        self._call(
-            x,
-            y_prev,
-            u_km1,
-            u_km2,
-            u_km3,
-            np.reshape(w_tilde, -1),
-            ymin,
-            ymax,
-            umin,
-            umax,
-            alpha,
-        )
+        i_x, i_yp, i_u1, i_u2, i_u3, _, i_ymin, i_ymax, i_umin, i_umax, i_alpha = self._inputs
+        i_x[:] = x
+        i_yp[:] = y_prev
+        i_u1[:] = u_km1
+        i_u2[:] = u_km2
+        i_u3[:] = u_km3
+        if getattr(w_tilde, "ndim", 1) == 2:
+            self._w_rows[:] = w_tilde
+        else:
+            self._w_stacked[:] = w_tilde
+        i_ymin[:] = ymin
+        i_ymax[:] = ymax
+        i_umin[:] = umin
+        i_umax[:] = umax
+        i_alpha[0] = alpha
+        self._trigger()
         if copy:
             return tuple(v.copy() for v in self._views)  # type: ignore[return-value]
         return self._views

@@ -1,0 +1,311 @@
+"""Scaling benchmark: step time against horizon and plant size on random plants.
+
+A scaling file (`kind = "scaling"`) gives grids of state size n, input/output size
+nu = nr and horizon N. For each (n, nu) a seeded random plant (stable, controllable)
+is drawn; for each N one study is built from data (the inline-plant study format) and
+run through the ordinary runner, so every number comes from the same closed loop and
+timing protocol as the paper studies. The summary fits the growth exponent of the
+median step time in N (log-log least squares per (n, nu), then the median over them).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mpcbench.model import InputError
+from mpcbench.run import RunResult, run_study
+from mpcbench.study import Study, study_from_dict, timing_from_dict
+
+FIELDS = {"name", "kind", "description", "seed", "n", "nu", "N", "steps", "relaxed_paths"}
+FIELDS |= {"solvers", "sparse_solvers", "timing", "compiled_max"}
+
+
+@dataclass(frozen=True)
+class Scaling:
+    name: str
+    description: str
+    seed: int
+    n: tuple[int, ...]
+    nu: tuple[int, ...]
+    N: tuple[int, ...]
+    steps: int
+    relaxed_paths: tuple[str, ...]
+    solvers: tuple[str, ...]
+    sparse_solvers: tuple[str, ...]
+    compiled_max: dict[str, int]
+    """Largest n and N for the compiled path (its generated code grows with N (n+nu)^3)."""
+    timing: dict[str, int]
+    source: Path
+
+
+def is_scaling_file(data: dict[str, Any]) -> bool:
+    return data.get("kind") == "scaling"
+
+
+def load_scaling(path: Path) -> Scaling:
+    data = tomllib.loads(Path(path).read_text())
+    unknown = set(data) - FIELDS
+    if unknown:
+        raise InputError(f"scaling: unknown fields {sorted(unknown)}")
+
+    def ints(key: str) -> tuple[int, ...]:
+        value = data.get(key)
+        if (
+            not isinstance(value, list)
+            or not value
+            or not all(isinstance(v, int) and v >= 1 for v in value)
+        ):
+            raise InputError(f"scaling.{key}: expected a non-empty list of positive integers")
+        return tuple(value)
+
+    timing = data.get("timing", {})
+    timing_from_dict(timing, "scaling.timing")
+    return Scaling(
+        name=str(data.get("name", "scaling")),
+        description=str(data.get("description", "")),
+        seed=int(data.get("seed", 0)),
+        n=ints("n"),
+        nu=ints("nu"),
+        N=ints("N"),
+        steps=int(data.get("steps", 20)),
+        relaxed_paths=tuple(data.get("relaxed_paths", ["dense"])),
+        solvers=tuple(data.get("solvers", [])),
+        sparse_solvers=tuple(data.get("sparse_solvers", [])),
+        compiled_max=dict(data.get("compiled_max", {"n": 8, "N": 160})),
+        timing=dict(timing),
+        source=Path(path),
+    )
+
+
+def random_plant(n: int, nu: int, seed: int) -> dict[str, Any]:
+    """Inline plant table: A with spectral radius 0.9, B and C Gaussian, resampled until
+    (A, B) is controllable (rank of the controllability matrix)."""
+    rng = np.random.default_rng(seed)
+    while True:
+        A = rng.standard_normal((n, n))
+        A *= 0.9 / max(np.max(np.abs(np.linalg.eigvals(A))), 1e-12)
+        B = rng.standard_normal((n, nu))
+        C = rng.standard_normal((nu, n))
+        blocks = [B]
+        for _ in range(n - 1):
+            blocks.append(A @ blocks[-1])
+        if np.linalg.matrix_rank(np.hstack(blocks)) == n:
+            break
+    return {
+        "name": f"random-n{n}-nu{nu}",
+        "A": A.tolist(),
+        "B": B.tolist(),
+        "C": C.tolist(),
+        "Ts": 0.1,
+    }
+
+
+def case_study(spec: Scaling, n: int, nu: int, N: int, index: int) -> Study:
+    """One (n, nu, N) case: a step of every output to 0.5 at k = 2 inside wide bounds
+    (y, u in [-5, 5]), the relaxed law and the constrained backends."""
+    paths = [
+        p
+        for p in spec.relaxed_paths
+        if p != "compiled" or (n <= spec.compiled_max["n"] and spec.compiled_max["N"] >= N)
+    ]
+    q, r = [10.0] * nu, [1.0] * nu
+    controllers: list[dict[str, Any]] = [
+        {"type": "relaxed", "N": N, "alpha": 3.0, "reading": "bounded", "path": paths}
+    ]
+    if spec.solvers:
+        controllers.append(
+            {"type": "alamir", "N": N, "q": q, "r": r, "solvers": list(spec.solvers)}
+        )
+    if spec.sparse_solvers:
+        controllers.append(
+            {"type": "alamir-sparse", "N": N, "q": q, "r": r, "solvers": list(spec.sparse_solvers)}
+        )
+    duration = spec.steps * 0.1
+    data = {
+        "name": f"{spec.name}-n{n}-nu{nu}-N{N}",
+        "plant": random_plant(n, nu, spec.seed + index),
+        "controllers": controllers,
+        "timing": spec.timing,
+        "scenarios": [
+            {
+                "name": "step",
+                "duration_s": round(duration, 10),
+                "reference": [{"t": 0.0, "w": [0.0] * nu}, {"t": 0.2, "w": [0.5] * nu}],
+                "bounds": [
+                    {
+                        "t": 0.0,
+                        "ymin": [-5.0] * nu,
+                        "ymax": [5.0] * nu,
+                        "umin": [-5.0] * nu,
+                        "umax": [5.0] * nu,
+                    }
+                ],
+            }
+        ],
+    }
+    return study_from_dict(data)
+
+
+def run_scaling(
+    spec: Scaling, log: bool = True
+) -> tuple[pd.DataFrame, list[tuple[Study, list[RunResult]]]]:
+    rows, parts = [], []
+    for index, (n, nu) in enumerate((n, nu) for n in spec.n for nu in spec.nu):
+        for N in spec.N:
+            study = case_study(spec, n, nu, N, index)
+            results = run_study(study, log=log)
+            parts.append((study, results))
+            for result in results:
+                rows.append({"n": n, "nu": nu, "N": N, **result.row})
+    return pd.DataFrame(rows), parts
+
+
+def growth_exponents(frame: pd.DataFrame) -> pd.DataFrame:
+    """Slope of log(step median) against log(N) per method and (n, nu); one row per
+    method with the median slope, its range and how many (n, nu) groups it rests on."""
+    out = []
+    ok = frame[(frame["status"] == "ok") & frame["step_us_median"].notna()]
+    for (controller, solver), rows in ok.groupby(["controller", "solver"], sort=True):
+        slopes = []
+        for _, group in rows.groupby(["n", "nu"]):
+            if group["N"].nunique() >= 3:
+                slope = np.polyfit(np.log(group["N"]), np.log(group["step_us_median"]), 1)[0]
+                slopes.append(float(slope))
+        out.append(
+            {
+                "controller": controller,
+                "solver": solver,
+                "exponent_median": float(np.median(slopes)) if slopes else math.nan,
+                "exponent_min": min(slopes, default=math.nan),
+                "exponent_max": max(slopes, default=math.nan),
+                "groups": len(slopes),
+            }
+        )
+    return pd.DataFrame(out)
+
+
+def summary_markdown(spec: Scaling, frame: pd.DataFrame, exponents: pd.DataFrame) -> str:
+    from mpcbench.report import _fmt
+
+    lines = [f"# Scaling `{spec.name}`", "", spec.description, ""]
+    lines += [
+        f"Random stable controllable plants (seed {spec.seed}), n in {list(spec.n)}, "
+        f"nu = nr in {list(spec.nu)}, N in {list(spec.N)}; {spec.steps} closed-loop steps "
+        f"per run after the warm-up; the compiled path only for n <= "
+        f"{spec.compiled_max['n']} and N <= {spec.compiled_max['N']}. Step times are the "
+        "whole controller call (median over the run's steps).",
+        "",
+        "### Growth exponent of the median step time in N",
+        "",
+        "| controller | solver | exponent (median over (n, nu)) | min | max | (n, nu) groups |",
+        "|---|---|---|---|---|---|",
+    ]
+    for _, row in exponents.iterrows():
+        cells = [
+            row["controller"],
+            row["solver"],
+            _fmt(row["exponent_median"]),
+            _fmt(row["exponent_min"]),
+            _fmt(row["exponent_max"]),
+            str(row["groups"]),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    failed = frame[frame["status"] != "ok"]
+    lines += ["", f"Runs not 'ok': {len(failed)} of {len(frame)}.", ""]
+    for (n, nu), rows in frame.groupby(["n", "nu"], sort=True):
+        table = rows.pivot_table(
+            index=["controller", "solver"], columns="N", values="step_us_median", aggfunc="first"
+        )
+        lines += [f"### Median step time in us, n = {n}, nu = nr = {nu}", ""]
+        lines.append(
+            "| controller | solver | " + " | ".join(f"N={c}" for c in table.columns) + " |"
+        )
+        lines.append("|---|---|" + "---|" * len(table.columns))
+        for (controller, solver), values in table.iterrows():
+            cells = [_fmt(v) for v in values]
+            lines.append(f"| {controller} | {solver} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def scaling_figure(frame: pd.DataFrame, path: Path) -> None:
+    """Log-log step time against N, one panel per (n, nu)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = list(frame.groupby(["n", "nu"], sort=True))
+    cols = min(3, len(groups))
+    rows = math.ceil(len(groups) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
+    for ax, ((n, nu), group) in zip(axes.flat, groups, strict=False):
+        for (controller, solver), line in group.groupby(["controller", "solver"], sort=True):
+            line = line.sort_values("N")
+            ax.loglog(
+                line["N"],
+                line["step_us_median"],
+                marker="o",
+                ms=3,
+                label=f"{controller} / {solver}",
+            )
+        ax.set_title(f"n = {n}, nu = nr = {nu}", fontsize=9)
+        ax.set_xlabel("N")
+        ax.set_ylabel("median step [us]")
+        ax.grid(True, which="both", alpha=0.3)
+    for ax in axes.flat[len(groups) :]:
+        ax.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=7)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_scaling(spec: Scaling, frame: pd.DataFrame, out_dir: Path) -> Path:
+    """metrics.csv, summary.md, manifest.json and figures/scaling.png, all or nothing."""
+    import hashlib
+    import json
+    import shutil
+
+    from mpcbench.report import _strict_json, _swap_into_place, environment
+
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = out_dir.parent / f".{out_dir.name}.tmp"
+    shutil.rmtree(staging, ignore_errors=True)
+    try:
+        (staging / "figures").mkdir(parents=True)
+        frame = frame.sort_values(["controller", "solver", "n", "nu", "N"], kind="stable")
+        frame.to_csv(staging / "metrics.csv", index=False)
+        exponents = growth_exponents(frame)
+        (staging / "summary.md").write_text(summary_markdown(spec, frame, exponents))
+        record = {
+            "scaling": spec.name,
+            "file": str(spec.source),
+            "file_sha256": hashlib.sha256(spec.source.read_bytes()).hexdigest(),
+            "grid": {
+                "n": spec.n,
+                "nu": spec.nu,
+                "N": spec.N,
+                "seed": spec.seed,
+                "steps": spec.steps,
+            },
+            "timing": spec.timing,
+            **environment(),
+        }
+        text = json.dumps(_strict_json(record), indent=2, allow_nan=False)
+        (staging / "manifest.json").write_text(text + "\n")
+        scaling_figure(frame, staging / "figures" / "scaling.png")
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    _swap_into_place(staging, out_dir)
+    return out_dir
