@@ -97,12 +97,7 @@ def simulate(
     run_status, diverged_step, message = "ok", None, ""
 
     diagnostics: dict[str, np.ndarray] = {}
-    controller.reset(
-        scenario.x0,
-        scenario.u0,
-        scenario.preview(0, controller.N, controller.preview),
-        _bounds(scenario, 0),
-    )
+    _reset(controller, scenario)
     x = scenario.x0.copy()
     gc_was_enabled = gc.isenabled()
     loop_start = time.perf_counter_ns()
@@ -171,12 +166,7 @@ def simulate(
 
 def _warm_up(plant: Plant, scenario: Scenario, controller: Controller, steps: int) -> None:
     """Untimed closed-loop steps; the recorded run resets the controller afterwards."""
-    controller.reset(
-        scenario.x0,
-        scenario.u0,
-        scenario.preview(0, controller.N, controller.preview),
-        _bounds(scenario, 0),
-    )
+    _reset(controller, scenario)
     x = scenario.x0.copy()
     with threadpool_limits(limits=1):
         for k in range(steps):
@@ -186,6 +176,16 @@ def _warm_up(plant: Plant, scenario: Scenario, controller: Controller, steps: in
             if result.status == "diverged" or not np.all(np.isfinite(result.u)):
                 return
             x = plant.A @ x + plant.B @ result.u
+
+
+def _reset(controller: Controller, scenario: Scenario) -> None:
+    """Reset with the scenario's start and the first step's data (for solver setup)."""
+    controller.reset(
+        scenario.x0,
+        scenario.u0,
+        scenario.preview(0, controller.N, controller.preview),
+        _bounds(scenario, 0),
+    )
 
 
 def _bounds(scenario: Scenario, k: int) -> Bounds:

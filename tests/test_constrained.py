@@ -35,6 +35,12 @@ STUDIES = Path(__file__).resolve().parent.parent / "studies"
 DENSE = [name for name in solvers.installed() if name != "hpipm"]
 PAPER = {"tape": ("paper_tape.toml", [10.0, 100.0]), "jet": ("paper_jet.toml", [10.0, 10.0])}
 
+SMALL_SCENARIO = {
+    "name": "s",
+    "duration_s": 1.0,
+    "reference": [{"t": 0.0, "w": [1.0, 0.05]}],
+    "bounds": [{"t": 0.0, "ymin": [-1, -1], "ymax": [4, 1], "umin": [-1, -1], "umax": [2, 1]}],
+}
 # Closed-loop input agreement with quadprog (max abs over the run); the issue asks 1e-5.
 AGREEMENT = 1e-5
 # Hard constraints hold within the solvers' tolerance (eps ~1e-9 plus the model's scale).
@@ -264,16 +270,7 @@ def test_study_runs_one_row_per_backend_and_names_missing_solvers(monkeypatch) -
         "controllers": [
             {"type": "alamir", "N": 5, "q": [1.0, 1.0], "r": [1.0, 1.0], "solvers": "installed"}
         ],
-        "scenarios": [
-            {
-                "name": "s",
-                "duration_s": 1.0,
-                "reference": [{"t": 0.0, "w": [1.0, 0.05]}],
-                "bounds": [
-                    {"t": 0.0, "ymin": [-1, -1], "ymax": [4, 1], "umin": [-1, -1], "umax": [2, 1]}
-                ],
-            }
-        ],
+        "scenarios": [SMALL_SCENARIO],
     }
     study = study_from_dict(data)
     assert [c.solver for c in study.controllers] == DENSE
@@ -359,16 +356,7 @@ def test_study_outputs_one_row_per_backend_and_a_strict_json_manifest(tmp_path: 
             },
             {"type": "relaxed", "N": 5, "alpha": 3.7, "reading": "bounded"},
         ],
-        "scenarios": [
-            {
-                "name": "s",
-                "duration_s": 1.0,
-                "reference": [{"t": 0.0, "w": [1.0, 0.05]}],
-                "bounds": [
-                    {"t": 0.0, "ymin": [-1, -1], "ymax": [4, 1], "umin": [-1, -1], "umax": [2, 1]}
-                ],
-            }
-        ],
+        "scenarios": [SMALL_SCENARIO],
     }
     study = study_from_dict(data)
     out = write_results(study, run_study(study, log=False), tmp_path / "baselines")
