@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.list_readings:
         for name, (_, description) in READINGS.items():
             marker = " (bundled studies' default)" if name == DEFAULT_STUDY_READING else ""
-            print(f"{name:16s} {description}{marker}")
+            print(f"{name:24s} {description}{marker}")
         return 0
     paths = args.studies or [STUDIES_DIR / name for name in PAPER_STUDIES]
     try:

@@ -233,7 +233,7 @@ def run_metrics(traj: Trajectory) -> dict[str, object]:
     solve_us_median, solve_us_p95, iterations_max, primal_residual_max,
     update_us_median, wrapper_us_median (constrained MPC only, else NaN; wrapper is
     the controller call minus the backend's update and solve: QP data from CasADi,
-    data and residual checks).
+    data and residual checks); q<i>_min, q<i>_max, r<j>_min, r<j>_max (weight ranges).
 
     An empty trajectory (diverged at step 0) still gives the full row so the CSV
     keeps its columns: tracking and timing metrics NaN (total_s stays the measured
@@ -260,7 +260,20 @@ def run_metrics(traj: Trajectory) -> dict[str, object]:
         **_sn_range(traj.sn),
         **_timing(traj),
         **_solver_stats(traj),
+        **_weight_ranges(traj),
     }
+
+
+def _weight_ranges(traj: Trajectory) -> dict[str, float]:
+    """Range of each weight the law used: q<i>_min, q<i>_max per output, then r<j>_min,
+    r<j>_max per input (NaN for laws without diagonal weights or with no steps)."""
+    row: dict[str, float] = {}
+    for prefix, data, size in (("q", traj.q, traj.plant.nr), ("r", traj.r, traj.plant.nu)):
+        for i in range(size):
+            empty = data is None or len(data) == 0
+            row[f"{prefix}{i + 1}_min"] = math.nan if empty else float(np.min(data[:, i]))
+            row[f"{prefix}{i + 1}_max"] = math.nan if empty else float(np.max(data[:, i]))
+    return row
 
 
 def _solver_stats(traj: Trajectory) -> dict[str, object]:

@@ -203,6 +203,10 @@ def summary_markdown(study: Study, metrics: pd.DataFrame) -> str:
     if study.warnings:
         lines += ["**Warnings at load time:**", ""] + [f"- {w}" for w in study.warnings] + [""]
     for scenario, rows in metrics.groupby("scenario", sort=True):
+        if study.summary == "readings" and paper is not None:
+            from mpcbench.readings_report import readings_table
+
+            lines += readings_table(str(scenario), rows, plant.nr, plant.nu, paper)
         lines += _tracking_table(str(scenario), rows, plant.nr, paper)
         lines += _timing_table(str(scenario), rows, paper)
     errors = metrics[metrics["status"] == "error"]

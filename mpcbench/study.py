@@ -59,7 +59,7 @@ from mpcbench.controllers.constrained import ConstrainedMPC
 from mpcbench.controllers.relaxed import PATHS as RELAXED_PATHS
 from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
 from mpcbench.formulations.qp import QPFormulation
-from mpcbench.formulations.relaxed import reading_from_spec
+from mpcbench.formulations.relaxed import READINGS, reading_from_spec
 from mpcbench.model import InputError, Plant, as_matrix
 from mpcbench.paper import PAPER_CASES
 from mpcbench.scenario import Scenario
@@ -88,6 +88,7 @@ TYPE_FIELDS |= {
     "wang": CONSTRAINED_FIELDS | {"Nc", "dumin", "dumax"},
 }
 SPARSE_ONLY_BACKENDS = ("hpipm",)
+SUMMARY_KINDS = ("default", "readings")
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
 
 
@@ -166,6 +167,8 @@ class Study:
     sha256: str
     warnings: tuple[str, ...] = field(default_factory=tuple)
     timing: Timing = field(default_factory=lambda: Timing())
+    summary: str = "default"
+    """'readings': summary.md opens with the readings audit table (issue 4)."""
 
 
 @dataclass(frozen=True)
@@ -234,6 +237,7 @@ def _suite(data: dict[str, Any], source: Path, sha256: str) -> Suite:
 
 def study_from_dict(data: dict[str, Any], source: Path | None = None, sha256: str = "") -> Study:
     known = {"name", "description", "plant", "paper", "controllers", "scenarios", "timing"}
+    known |= {"scenarios_from", "summary"}
     unknown = set(data) - known
     if unknown:
         raise InputError(
@@ -246,16 +250,23 @@ def study_from_dict(data: dict[str, Any], source: Path | None = None, sha256: st
     if paper is not None and paper not in PAPER_CASES:
         raise InputError(f"study.paper: expected one of {sorted(PAPER_CASES)}, got {paper!r}")
     expanded = [_controllers(c, i) for i, c in enumerate(_table_list(data, "controllers"))]
-    _unique([specs[0].name for specs, _ in expanded], "controllers[].name")
+    _unique(
+        [n for specs, _ in expanded for n in dict.fromkeys(s.name for s in specs)],
+        "controllers[].name",
+    )
     controllers = tuple(spec for specs, _ in expanded for spec in specs)
     solver_warnings = tuple(w for _, warnings in expanded for w in warnings)
     for spec in controllers:
         where = f"controllers ({spec.name}{', ' + spec.solver if spec.solver else ''})"
         _as_input_error(where, spec.build, plant)  # fail before running
+    scenario_tables = _scenario_tables(data, base_dir)
     scenarios = tuple(
         _as_input_error(f"scenarios[{i}]", _scenario, s, i, plant)
-        for i, s in enumerate(_table_list(data, "scenarios"))
+        for i, s in enumerate(scenario_tables)
     )
+    summary = data.get("summary", "default")
+    if summary not in SUMMARY_KINDS:
+        raise InputError(f"study.summary: expected one of {list(SUMMARY_KINDS)}, got {summary!r}")
     _unique([s.name for s in scenarios], "scenarios[].name")
     warnings = solver_warnings + tuple(w for s in scenarios for w in s.reachability_warnings(plant))
     return Study(
@@ -269,7 +280,21 @@ def study_from_dict(data: dict[str, Any], source: Path | None = None, sha256: st
         sha256=sha256,
         warnings=warnings,
         timing=timing_from_dict(data.get("timing", {})),
+        summary=summary,
     )
+
+
+def _scenario_tables(data: dict[str, Any], base_dir: Path) -> list[dict[str, Any]]:
+    """The study's [[scenarios]], or those of the study file named by `scenarios_from`
+    (so a readings study runs exactly the paper study's scenarios)."""
+    if "scenarios_from" not in data:
+        return _table_list(data, "scenarios")
+    if "scenarios" in data:
+        raise InputError("study: give either scenarios or scenarios_from, not both")
+    path = base_dir / str(data["scenarios_from"])
+    if not path.is_file():
+        raise InputError(f"study.scenarios_from: {path} does not exist")
+    return _table_list(tomllib.loads(path.read_text()), "scenarios", f"{path.name}")
 
 
 def _as_input_error(where: str, function: Any, *args: Any) -> Any:
@@ -370,7 +395,21 @@ def _with_paths(study: Study, paths: Any) -> Study:
 
 
 def _relaxed_specs(name: str, settings: dict[str, Any], where: str) -> list[ControllerSpec]:
-    """One spec per numeric path (`path = "dense"` or a list of paths)."""
+    """One spec per reading and numeric path. `reading = "all"` (every named reading) or a
+    list of names gives one controller per reading, named after it."""
+    readings = settings.get("reading", "paper-literal")
+    if readings == "all" or isinstance(readings, list):
+        names = list(READINGS) if readings == "all" else readings
+        if not names or any(not isinstance(r, str) or r not in READINGS for r in names):
+            raise InputError(f'{where}.reading: expected "all" or names from {list(READINGS)}')
+        _unique(names, f"{where}.reading")
+        return [
+            spec
+            for reading in names
+            for spec in _relaxed_specs(
+                _check_name(reading, f"{where}.reading"), {**settings, "reading": reading}, where
+            )
+        ]
     paths = settings.get("path", "dense")
     paths = [paths] if isinstance(paths, str) else paths
     if not isinstance(paths, list) or not paths or any(p not in RELAXED_PATHS for p in paths):

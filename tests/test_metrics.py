@@ -54,6 +54,10 @@ ROW_KEYS_1X1 = [
     "primal_residual_max",
     "update_us_median",
     "wrapper_us_median",
+    "q1_min",
+    "q1_max",
+    "r1_min",
+    "r1_max",
 ]
 
 
@@ -329,7 +333,9 @@ def test_row_keys_and_identity_fields() -> None:
         "overshoot_pct_y2",
         "settling_s_y2",
     ]
-    assert keys[19:] == ROW_KEYS_1X1[15:]
+    weights = [k for k in keys if k[0] in "qr" and k.endswith(("_min", "_max"))]
+    assert weights[:4] == ["q1_min", "q1_max", "q2_min", "q2_max"]
+    assert keys[19 : -len(weights)] == ROW_KEYS_1X1[15:-4]
     identity = (row["plant"], row["scenario"], row["controller"], row["solver"])
     assert identity == ("p", "s", "c", "sv")
     assert row["status"] == "ok" and row["diverged_step"] is None

@@ -62,16 +62,37 @@ class Reading:
 
 
 PAPER_LITERAL = Reading()
+_BOUNDED = replace(PAPER_LITERAL, q_form="exp-times-c", distance="guarded", saturate_input=True)
 READINGS: dict[str, tuple[Reading, str]] = {
     "paper-literal": (PAPER_LITERAL, "eq. 20 as printed: q = e^(sigma c), unguarded distances"),
+    "literal-saturated": (
+        replace(PAPER_LITERAL, saturate_input=True),
+        "the literal text with the applied input clipped to its bounds",
+    ),
+    "literal-guarded": (
+        replace(PAPER_LITERAL, distance="guarded"),
+        "q = e^(sigma c) with distances to the feasible interval floored at guard_eps",
+    ),
     "exp-times-c": (replace(PAPER_LITERAL, q_form="exp-times-c"), "q = e^sigma * c, unguarded"),
     "guarded": (
         replace(PAPER_LITERAL, q_form="exp-times-c", distance="guarded"),
         "q = e^sigma * c, distances to the feasible interval floored at guard_eps",
     ),
     "bounded": (
-        replace(PAPER_LITERAL, q_form="exp-times-c", distance="guarded", saturate_input=True),
-        "guarded, and the applied input clipped to its bounds (default of the bundled studies)",
+        _BOUNDED,
+        "guarded, and the applied input clipped to its bounds",
+    ),
+    "bounded-preview": (
+        replace(_BOUNDED, preview=True),
+        "bounded, with the scheduled reference previewed over the horizon",
+    ),
+    "bounded-same-increment": (
+        replace(_BOUNDED, previous_increment="same-increment"),
+        "bounded, with du^p the same increment as du^ (eq. 21's second term vanishes)",
+    ),
+    "bounded-max-c": (
+        replace(_BOUNDED, c_rule="max"),
+        "bounded, each output using the input nearest its bound (the rule for nr != nu)",
     ),
 }
 DEFAULT_STUDY_READING = "bounded"

@@ -1,0 +1,155 @@
+"""The readings audit table of a `summary = "readings"` study (issue 4).
+
+One row per named reading: bounded or diverged, overshoot and settling beside the
+paper's reported values, IAE, violations, the S_N range beside the paper's figure, and
+the weight ranges beside the figure axes. A sentence under the table says, from those
+numbers and the criteria in `REPRODUCES`, which readings reproduce the paper.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+
+from mpcbench.formulations.relaxed import READINGS
+from mpcbench.paper import PaperCase
+
+VIOLATION_TOL = 1e-6
+SN_MARGIN = 0.05
+AXIS_FACTOR = 10.0
+REPRODUCES = (
+    f"the run stays bounded, no output or input leaves its bounds by more than "
+    f"{VIOLATION_TOL:g}, S_N stays within {SN_MARGIN:g} of the paper's figure range, and "
+    f"every weight stays below {AXIS_FACTOR:g} times the paper's figure axis"
+)
+
+
+def _fmt(value: object) -> str:
+    from mpcbench.report import _fmt as fmt
+
+    return fmt(value)
+
+
+def _run_cell(row: pd.Series) -> str:
+    if row["status"] == "ok":
+        return "bounded"
+    step = row.get("diverged_step")
+    return str(row["status"]) + ("" if pd.isna(step) else f" at step {int(step)}")
+
+
+def verdict(row: pd.Series, paper: PaperCase, nr: int, nu: int) -> list[str]:
+    """Reasons why a reading does not reproduce the paper (empty: it does)."""
+    reasons = []
+    if row["status"] != "ok":
+        step = row.get("diverged_step")
+        where = "" if step is None or pd.isna(step) else f" at step {int(step)}"
+        reasons.append(f"{row['status']}{where}")
+    if row["max_viol_y"] > VIOLATION_TOL or row["max_viol_u"] > VIOLATION_TOL:
+        reasons.append(
+            f"leaves its bounds (y by {_fmt(row['max_viol_y'])}, u by {_fmt(row['max_viol_u'])})"
+        )
+    low, high = paper.sn_range
+    if not (low - SN_MARGIN <= row["sn_min"] and row["sn_max"] <= high + SN_MARGIN):
+        reasons.append(f"S_N {_fmt(row['sn_min'])}-{_fmt(row['sn_max'])}")
+    for prefix, axes in (("q", paper.q_axis_max), ("r", paper.r_axis_max)):
+        for i, axis in enumerate(axes, start=1):
+            top = row.get(f"{prefix}{i}_max")
+            if top is None or not math.isfinite(top) or top > AXIS_FACTOR * axis:
+                reasons.append(f"{prefix}{i} up to {_fmt(top)} (axis {axis:g})")
+    return reasons
+
+
+def readings_table(
+    scenario: str, rows: pd.DataFrame, nr: int, nu: int, paper: PaperCase
+) -> list[str]:
+    relaxed = rows[rows["controller"].isin(list(READINGS))]
+    if relaxed.empty:
+        return []
+    header = ["reading", "run"]
+    for i in range(1, nr + 1):
+        header += [f"overshoot y{i} %", f"settling y{i} s", f"IAE y{i}"]
+    header += ["max viol y", "max viol u", "viol steps y/u", "S_N range"]
+    header += [f"q{i} range" for i in range(1, nr + 1)] + [f"r{j} range" for j in range(1, nu + 1)]
+    lines = [
+        f"### Readings of the relaxed weights: scenario `{scenario}`",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+    ]
+    verdicts = {}
+    for _, row in relaxed.iterrows():
+        run = (
+            "bounded"
+            if row["status"] == "ok"
+            else f"{row['status']} at step {row['diverged_step']}"
+        )
+        cells = [str(row["controller"]), run]
+        for i in range(1, nr + 1):
+            cells += [
+                _fmt(row[f"overshoot_pct_y{i}"]),
+                _fmt(row[f"settling_s_y{i}"]),
+                _fmt(row[f"iae_y{i}"]),
+            ]
+        cells += [
+            _fmt(row["max_viol_y"]),
+            _fmt(row["max_viol_u"]),
+            f"{_fmt(row['viol_steps_y'])}/{_fmt(row['viol_steps_u'])}",
+            f"{_fmt(row['sn_min'])}-{_fmt(row['sn_max'])}",
+        ]
+        for prefix, size in (("q", nr), ("r", nu)):
+            cells += [
+                f"{_fmt(row[f'{prefix}{i}_min'])}-{_fmt(row[f'{prefix}{i}_max'])}"
+                for i in range(1, size + 1)
+            ]
+        lines.append("| " + " | ".join(cells) + " |")
+        verdicts[str(row["controller"])] = verdict(row, paper, nr, nu)
+    cells = ["**paper** (reported)", "bounded"]
+    for i in range(nr):
+        cells += [paper.overshoot_pct[i], _fmt(paper.settling_s[i]), "-"]
+    cells += ["0", "0", "0/0", f"{_fmt(paper.sn_range[0])}-{_fmt(paper.sn_range[1])}"]
+    cells += [f"axis 0-{axis:g}" for axis in (*paper.q_axis_max, *paper.r_axis_max)]
+    lines.append("| " + " | ".join(cells) + " |")
+    good = [name for name, reasons in verdicts.items() if not reasons]
+    bad = [f"`{name}` ({'; '.join(reasons)})" for name, reasons in verdicts.items() if reasons]
+    lines += [
+        "",
+        f"Criteria: {REPRODUCES}. Overshoot and settling are shown, not judged: the "
+        "paper's scenario is not published, so the signals differ. "
+        + (
+            f"Readings that reproduce the paper: {', '.join(f'`{g}`' for g in good)}. "
+            if good
+            else "No reading reproduces the paper by these criteria. "
+        )
+        + (f"Readings that do not: {', '.join(bad)}." if bad else ""),
+        "",
+    ]
+    return lines + _versus_constrained(rows, relaxed, nr)
+
+
+def _versus_constrained(rows: pd.DataFrame, relaxed: pd.DataFrame, nr: int) -> list[str]:
+    """IAE of each reading relative to the constrained MPC run in the same study."""
+    constrained = rows[~rows["controller"].isin(list(READINGS)) & (rows["solver"] != "closed-form")]
+    constrained = constrained[constrained["status"] == "ok"]
+    if constrained.empty:
+        return []
+    ref = constrained.iloc[0]
+    header = ["reading"] + [f"IAE y{i} / constrained" for i in range(1, nr + 1)]
+    header += ["max viol y", "max viol u"]
+    lines = [
+        f"Tracking versus constrained MPC (`{ref['controller']}` on `{ref['solver']}`, IAE "
+        + ", ".join(_fmt(ref[f"iae_y{i}"]) for i in range(1, nr + 1))
+        + ", max violations "
+        + f"{_fmt(ref['max_viol_y'])} / {_fmt(ref['max_viol_u'])}):",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+    ]
+    for _, row in relaxed.iterrows():
+        ratios = [
+            _fmt(row[f"iae_y{i}"] / ref[f"iae_y{i}"]) if ref[f"iae_y{i}"] else "-"
+            for i in range(1, nr + 1)
+        ]
+        cells = [str(row["controller"]), *ratios, _fmt(row["max_viol_y"]), _fmt(row["max_viol_u"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""]

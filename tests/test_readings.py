@@ -1,0 +1,126 @@
+"""Readings of the relaxed weights (PAPER.md 3) on points worked out by hand, and the
+readings audit study.
+
+Hand computations, nr = nu = 1, ymin = 0, ymax = 2, umin = -1, umax = 1, alpha = 1,
+history u(k-1) = 0.2, u(k-2) = 0.1, u(k-3) = 0.1, so (eq. 18, causal reading)
+u^ = 2 * 0.2 - 0.1 = 0.3, du^ = 0.1, du^p = 0.0, and c = 1 / min(0.7, 1.3) = 1 / 0.7.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mpcbench.formulations.relaxed import READINGS, weights_function
+from mpcbench.report import write_results
+from mpcbench.run import run_study
+from mpcbench.study import load_study
+
+STUDIES = Path(__file__).resolve().parent.parent / "studies"
+U_HISTORY = (0.2, 0.1, 0.1)
+C_INSIDE = 1.0 / 0.7
+
+
+def weights(
+    reading: str, y: float, y_prev: float, w: float, u: tuple[float, ...] = U_HISTORY
+) -> tuple[float, float]:
+    function = weights_function(1, 1, READINGS[reading][0])
+    q, r = function(y, y_prev, *u, w, 0.0, 2.0, -1.0, 1.0, 1.0)
+    return float(q), float(r)
+
+
+def test_inside_the_bounds() -> None:
+    # y^ = 2 * 0.5 - 0.5 = 0.5, w = 1: sigma = 1 + 0.5 / min(1.5, 0.5) = 2.
+    sigma = 2.0
+    q, r = weights("paper-literal", 0.5, 0.5, 1.0)
+    assert q == pytest.approx(math.exp(sigma * C_INSIDE))
+    assert r == pytest.approx(C_INSIDE + 0.1)  # r = c + |du^ - du^p|
+    q, r = weights("exp-times-c", 0.5, 0.5, 1.0)
+    assert q == pytest.approx(math.exp(sigma) * C_INSIDE)
+    for name in ("guarded", "bounded"):  # inside the interval guarded = literal distances
+        assert weights(name, 0.5, 0.5, 1.0) == pytest.approx(weights("exp-times-c", 0.5, 0.5, 1.0))
+    q, r = weights("bounded-same-increment", 0.5, 0.5, 1.0)
+    assert r == pytest.approx(C_INSIDE)  # du^p = du^: the second term vanishes
+
+
+def test_on_an_output_bound() -> None:
+    # y^ = 2 = ymax, w = 1.99: the literal distance is 0, so sigma = inf and q = inf;
+    # guarded: distance floored at 1e-3, sigma = 1 + 0.01 / 1e-3 = 11.
+    q, _ = weights("paper-literal", 2.0, 2.0, 1.99)
+    assert q == math.inf
+    q, _ = weights("guarded", 2.0, 2.0, 1.99)
+    assert q == pytest.approx(math.exp(11.0) * C_INSIDE)
+
+
+def test_outside_an_output_bound() -> None:
+    # y^ = 2 * 2.4 - 2.3 = 2.5 > ymax: the literal distance grows again, min(0.5, 2.5)
+    # = 0.5, sigma = 1 + 0.5 / 0.5 = 2; guarded: signed distance -0.5 floored at 1e-3,
+    # sigma = 1 + 0.5 / 1e-3 = 501.
+    q, _ = weights("exp-times-c", 2.4, 2.3, 2.0)
+    assert q == pytest.approx(math.exp(2.0) * C_INSIDE)
+    q, _ = weights("guarded", 2.4, 2.3, 2.0)
+    assert q == pytest.approx(math.exp(501.0) * C_INSIDE, rel=1e-9)
+
+
+def test_on_an_input_bound() -> None:
+    # u^ = 2 * 0.6 - 0.2 = 1.0 = umax: literal c = 1 / 0 = inf; guarded c = 1 / 1e-3.
+    history = (0.6, 0.2, 0.2)
+    _, r = weights("exp-times-c", 0.5, 0.5, 1.0, history)
+    assert r == math.inf
+    q, r = weights("guarded", 0.5, 0.5, 1.0, history)
+    assert r == pytest.approx(1e3 + 0.4)  # c + |du^ - du^p| = 1000 + |0.4 - 0|
+    assert q == pytest.approx(math.exp(2.0) * 1e3)
+
+
+@pytest.fixture(scope="module")
+def jet_readings(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    study = load_study(STUDIES / "readings_jet.toml")
+    keep = {"paper-literal", "literal-saturated", "bounded", "alamir"}
+    study = replace(study, controllers=tuple(c for c in study.controllers if c.name in keep))
+    out = tmp_path_factory.mktemp("readings") / "readings_jet"
+    return write_results(study, run_study(study, log=False), out)
+
+
+def test_the_table_reports_each_run_as_its_metrics_say(jet_readings: Path) -> None:
+    metrics = pd.read_csv(jet_readings / "metrics.csv").set_index("controller")
+    summary = (jet_readings / "summary.md").read_text()
+    for name in ("paper-literal", "literal-saturated", "bounded"):
+        row = metrics.loc[name]
+        line = next(x for x in summary.splitlines() if x.startswith(f"| {name} | "))
+        if row["status"] == "diverged":
+            assert f"diverged at step {int(row['diverged_step'])}" in line
+        else:
+            assert line.startswith(f"| {name} | bounded |")
+    assert "Criteria:" in summary and "Tracking versus constrained MPC" in summary
+
+
+def test_logged_weights_lie_inside_the_reported_ranges_and_recompute(jet_readings: Path) -> None:
+    metrics = pd.read_csv(jet_readings / "metrics.csv").set_index("controller")
+    path = jet_readings / "trajectories" / "boeing747_lateral__fig5__bounded__closed-form.csv"
+    frame = pd.read_csv(path)
+    for column in ("q1", "q2", "r1", "r2"):
+        assert frame[column].min() >= metrics.loc["bounded", f"{column}_min"] * (1 - 1e-9)
+        assert frame[column].max() <= metrics.loc["bounded", f"{column}_max"] * (1 + 1e-9)
+    # Recompute step 10's weights from the logged signals (eq. 18 causal reading).
+    function = weights_function(2, 2, READINGS["bounded"][0])
+    k = 10
+    y, y_prev = frame.loc[k, ["y1", "y2"]], frame.loc[k - 1, ["y1", "y2"]]
+    u = [frame.loc[k - j, ["u1", "u2"]].to_numpy(float) for j in (1, 2, 3)]
+    bounds = [
+        frame.loc[k, [f"{b}1", f"{b}2"]].to_numpy(float) for b in ("ymin", "ymax", "umin", "umax")
+    ]
+    q, r = function(
+        y.to_numpy(float),
+        y_prev.to_numpy(float),
+        *u,
+        frame.loc[k, ["w1", "w2"]].to_numpy(float),
+        *bounds,
+        4.5,
+    )
+    np.testing.assert_allclose(q.full().ravel(), frame.loc[k, ["q1", "q2"]], rtol=1e-8)
+    np.testing.assert_allclose(r.full().ravel(), frame.loc[k, ["r1", "r2"]], rtol=1e-8)
