@@ -79,11 +79,7 @@ def readings_table(
     ]
     verdicts = {}
     for _, row in relaxed.iterrows():
-        run = (
-            "bounded"
-            if row["status"] == "ok"
-            else f"{row['status']} at step {row['diverged_step']}"
-        )
+        run = _run_cell(row)
         cells = [str(row["controller"]), run]
         for i in range(1, nr + 1):
             cells += [
@@ -146,10 +142,13 @@ def _versus_constrained(rows: pd.DataFrame, relaxed: pd.DataFrame, nr: int) -> l
         "|" + "---|" * len(header),
     ]
     for _, row in relaxed.iterrows():
-        ratios = [
-            _fmt(row[f"iae_y{i}"] / ref[f"iae_y{i}"]) if ref[f"iae_y{i}"] else "-"
-            for i in range(1, nr + 1)
-        ]
+        if row["status"] != "ok":  # an IAE over a truncated run compares nothing
+            ratios = [_run_cell(row)] * nr
+        else:
+            ratios = [
+                _fmt(row[f"iae_y{i}"] / ref[f"iae_y{i}"]) if ref[f"iae_y{i}"] else "-"
+                for i in range(1, nr + 1)
+            ]
         cells = [str(row["controller"]), *ratios, _fmt(row["max_viol_y"]), _fmt(row["max_viol_u"])]
         lines.append("| " + " | ".join(cells) + " |")
     return lines + [""]

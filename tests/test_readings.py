@@ -124,3 +124,15 @@ def test_logged_weights_lie_inside_the_reported_ranges_and_recompute(jet_reading
     )
     np.testing.assert_allclose(q.full().ravel(), frame.loc[k, ["q1", "q2"]], rtol=1e-8)
     np.testing.assert_allclose(r.full().ravel(), frame.loc[k, ["r1", "r2"]], rtol=1e-8)
+
+
+def test_diverged_readings_show_no_iae_ratio(jet_readings: Path) -> None:
+    metrics = pd.read_csv(jet_readings / "metrics.csv").set_index("controller")
+    summary = (jet_readings / "summary.md").read_text()
+    versus = summary.split("Tracking versus constrained MPC")[1]
+    assert (metrics["status"] == "diverged").any(), "literal-saturated diverged on the 747"
+    for name, row in metrics.iterrows():
+        if row["status"] == "diverged":
+            line = next(x for x in versus.splitlines() if x.startswith(f"| {name} | "))
+            step = int(row["diverged_step"])
+            assert line.count(f"diverged at step {step} |") == 2  # one per output, no ratio
