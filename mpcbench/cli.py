@@ -8,10 +8,11 @@ import tomllib
 from dataclasses import replace
 from pathlib import Path
 
-from mpcbench import scaling
+from mpcbench import robustness, scaling
 from mpcbench.formulations.relaxed import DEFAULT_STUDY_READING, READINGS
 from mpcbench.model import InputError
 from mpcbench.report import metrics_frame, write_suite_results
+from mpcbench.robustness import Robustness
 from mpcbench.run import run_study
 from mpcbench.scaling import Scaling
 from mpcbench.study import Study, Suite, Timing, check_timing, load_study_or_suite
@@ -68,6 +69,12 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(item, Scaling):
             _run_scaling(item, args)
             continue
+        if isinstance(item, Robustness):
+            frame = robustness.run_robustness(item, log=not args.quiet)
+            out = robustness.write_robustness(item, frame, args.results_dir / item.name)
+            print(f"\n{item.name} -> {out}")
+            print(robustness.summary_markdown(item, frame))
+            continue
         timing = _timing(item.timing, args.repeat, args.warmup)
         if timing is None:
             return 2
@@ -104,14 +111,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _load(path: Path) -> Study | Suite | Scaling:
-    """A study, a suite of studies, or a scaling benchmark (`kind = "scaling"`)."""
+def _load(path: Path) -> Study | Suite | Scaling | Robustness:
+    """A study, a suite of studies, a scaling benchmark (`kind = "scaling"`) or a
+    robustness audit (`kind = "robustness"`)."""
     try:
         data = tomllib.loads(Path(path).read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         data = {}  # load_study_or_suite gives the precise error
     if scaling.is_scaling_file(data):
         return scaling.load_scaling(path)
+    if robustness.is_robustness_file(data):
+        return robustness.load_robustness(path)
     return load_study_or_suite(path)
 
 

@@ -70,6 +70,8 @@ def simulate(
     controller: Controller,
     simulated_plant: Plant | None = None,
     warmup_steps: int = 0,
+    noise_std: float | np.ndarray = 0.0,
+    noise_seed: int = 0,
 ) -> Trajectory:
     """Run `scenario` in closed loop.
 
@@ -79,6 +81,9 @@ def simulate(
     is off and BLAS is pinned to one thread during the loop. With `warmup_steps`, the
     controller first runs that many steps of the scenario untimed (first-call costs,
     caches, JIT) and is then reset, so every step of the recorded run is counted.
+    With `noise_std` (a number or one per state), the controller sees the state plus
+    seeded Gaussian noise of that standard deviation (state units); the plant, the log
+    and the metrics use the true state.
     """
     true_plant = simulated_plant or plant
     if warmup_steps:
@@ -99,6 +104,7 @@ def simulate(
     diagnostics: dict[str, np.ndarray] = {}
     _reset(controller, scenario)
     x = scenario.x0.copy()
+    noise = np.random.default_rng(noise_seed).standard_normal((K, n)) * noise_std
     gc_was_enabled = gc.isenabled()
     loop_start = time.perf_counter_ns()
     with threadpool_limits(limits=1):
@@ -112,8 +118,9 @@ def simulate(
                     break
                 bounds = _bounds(scenario, k)
                 w_tilde = scenario.preview(k, controller.N, controller.preview)
+                x_measured = x + noise[k]
                 start = time.perf_counter_ns()
-                result = controller.step(x, w_tilde, bounds)
+                result = controller.step(x_measured, w_tilde, bounds)
                 step_ns[k] = time.perf_counter_ns() - start
                 if result.status == "diverged" or not np.all(np.isfinite(result.u)):
                     run_status, diverged_step = "diverged", k

@@ -1,0 +1,308 @@
+"""Robustness audit (issue 4): the relaxed law and the constrained baselines under
+parameter sweeps, noise, model mismatch and bound changes, on a paper study's scenario.
+
+A robustness file (`kind = "robustness"`) names a base study, the controllers of it to
+audit (one relaxed law, constrained baselines with one solver each) and the sweeps:
+
+- alpha: factors on the relaxed law's alpha (the baselines run once, nominal);
+- N: horizons, for every audited controller;
+- noise: relative levels of Gaussian state-measurement noise, `seeds` draws each; the
+  standard deviation of state i is level x the largest |x_i| among the steady states
+  of the scenario's references (so the level means the same for every state);
+- mismatch: `draws` simulated plants whose continuous-time Ac, Bc entries are scaled
+  by independent factors in [1 - size, 1 + size] (the controller keeps the nominal
+  model);
+- same_instant: every bound change of the scenario moved to the nearest reference
+  change, so bounds and references change together.
+
+Each run's row says whether it stayed bounded (not diverged) and within bounds (no
+violation above 1e-6), and its tracking cost relative to the first constrained
+baseline on the same variant: the mean over outputs of IAE / IAE of that baseline.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mpcbench.metrics import run_metrics
+from mpcbench.model import InputError, Plant
+from mpcbench.scenario import Scenario
+from mpcbench.simulate import simulate
+from mpcbench.study import ControllerSpec, Study, load_study
+
+FIELDS = {"name", "kind", "description", "study", "relaxed", "constrained", "sweeps"}
+SWEEPS = {"alpha", "N", "noise", "mismatch", "same_instant"}
+VIOLATION_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class Robustness:
+    name: str
+    description: str
+    study: Study
+    relaxed: ControllerSpec
+    constrained: tuple[ControllerSpec, ...]
+    sweeps: dict[str, dict[str, Any]]
+    source: Path
+
+
+def is_robustness_file(data: dict[str, Any]) -> bool:
+    return data.get("kind") == "robustness"
+
+
+def load_robustness(path: Path) -> Robustness:
+    path = Path(path)
+    data = tomllib.loads(path.read_text())
+    unknown = set(data) - FIELDS
+    if unknown:
+        raise InputError(f"robustness: unknown fields {sorted(unknown)}")
+    study = load_study(path.parent / str(data.get("study", "")))
+    sweeps = data.get("sweeps", {})
+    if not isinstance(sweeps, dict) or set(sweeps) - SWEEPS:
+        raise InputError(f"robustness.sweeps: expected tables among {sorted(SWEEPS)}")
+
+    def pick(name: str, solver: str | None) -> ControllerSpec:
+        for spec in study.controllers:
+            if spec.name == name and (solver is None or spec.solver == solver):
+                return spec
+        raise InputError(f"robustness: study {study.name} has no controller {name} / {solver}")
+
+    constrained = data.get("constrained", [])
+    if not isinstance(constrained, list) or not all(
+        isinstance(c, dict) and {"name", "solver"} <= set(c) for c in constrained
+    ):
+        raise InputError("robustness.constrained: expected a list of {name, solver} tables")
+    return Robustness(
+        name=str(data.get("name", "robustness")),
+        description=str(data.get("description", "")),
+        study=study,
+        relaxed=pick(str(data.get("relaxed", "relaxed")), None),
+        constrained=tuple(pick(c["name"], c["solver"]) for c in constrained),
+        sweeps=sweeps,
+        source=path,
+    )
+
+
+def mismatched_plant(plant: Plant, size: float, seed: int) -> Plant:
+    """The plant with every Ac, Bc entry scaled by an independent factor in
+    [1 - size, 1 + size], discretised again by zero-order hold."""
+    if plant.Ac is None or plant.Bc is None or plant.Cc is None:
+        raise InputError(f"robustness.mismatch: plant {plant.name} has no continuous model")
+    rng = np.random.default_rng(seed)
+    Ac = plant.Ac * rng.uniform(1 - size, 1 + size, plant.Ac.shape)
+    Bc = plant.Bc * rng.uniform(1 - size, 1 + size, plant.Bc.shape)
+    labels = {
+        f"{kind}_{what}": getattr(plant, f"{kind}_{what}")
+        for kind in ("state", "input", "output")
+        for what in ("names", "units")
+    }
+    return Plant.from_continuous(
+        f"{plant.name}-mismatch{seed}", Ac, Bc, plant.Cc, plant.Ts, **labels
+    )
+
+
+def same_instant(scenario: Scenario) -> Scenario:
+    """Every bound change moved to the nearest reference change (earlier on a tie)."""
+    ref_steps = [0] + [
+        k
+        for k in range(1, scenario.steps)
+        if np.any(scenario.reference[k] != scenario.reference[k - 1])
+    ]
+    bounds = [scenario.ymin, scenario.ymax, scenario.umin, scenario.umax]
+    changes = [k for k in range(1, scenario.steps) if any(np.any(b[k] != b[k - 1]) for b in bounds)]
+    moved = {k: min(ref_steps, key=lambda r: (abs(r - k), r)) for k in changes}
+    source = np.zeros(len(scenario.ymin), dtype=int)  # which original step's bounds apply
+    starts = sorted([(0, 0)] + [(moved[k], k) for k in changes])
+    for start, original in starts:
+        source[start:] = original
+    new = [b[source] for b in bounds]
+    return replace(
+        scenario,
+        name=f"{scenario.name}-same-instant",
+        ymin=new[0],
+        ymax=new[1],
+        umin=new[2],
+        umax=new[3],
+    )
+
+
+def _variants(spec: Robustness) -> list[dict[str, Any]]:
+    """(sweep, level, seed, scenario, simulated plant, controller settings overrides)."""
+    base = spec.study.scenarios[0]
+    out: list[dict[str, Any]] = [{"sweep": "nominal", "level": 1.0, "seed": 0}]
+    sweeps = spec.sweeps
+    for factor in sweeps.get("alpha", {}).get("factors", []):
+        out.append({"sweep": "alpha", "level": float(factor), "seed": 0, "only_relaxed": True})
+    for N in sweeps.get("N", {}).get("values", []):
+        out.append({"sweep": "N", "level": int(N), "seed": 0})
+    noise = sweeps.get("noise", {})
+    for std in noise.get("std", []):
+        for seed in range(int(noise.get("seeds", 3))):
+            out.append({"sweep": "noise", "level": float(std), "seed": seed})
+    mismatch = sweeps.get("mismatch", {})
+    for seed in range(int(mismatch.get("draws", 0))):
+        out.append({"sweep": "mismatch", "level": float(mismatch.get("size", 0.2)), "seed": seed})
+    if sweeps.get("same_instant", {}).get("enabled", False):
+        out.append({"sweep": "same_instant", "level": 1.0, "seed": 0})
+    for v in out:
+        v["scenario"] = same_instant(base) if v["sweep"] == "same_instant" else base
+    return out
+
+
+def _state_scale(plant: Plant, scenario: Scenario) -> np.ndarray:
+    """Per-state magnitude: the largest |x_i| over the steady states of the references."""
+    states = [plant.steady_state(w)[0] for w in np.unique(scenario.reference, axis=0)]
+    scale = np.max(np.abs(states), axis=0)
+    return np.where(scale > 0, scale, 1.0)
+
+
+def _build(spec: ControllerSpec, variant: dict[str, Any], plant: Plant) -> Any:
+    settings = dict(spec.settings)
+    if variant["sweep"] == "alpha":
+        settings["alpha"] = settings["alpha"] * variant["level"]
+    if variant["sweep"] == "N":
+        settings["N"] = variant["level"]
+        if "Nc" in settings:  # Wang's control horizon follows N (Nc = N in the studies)
+            settings["Nc"] = variant["level"]
+    return replace(spec, settings=settings).build(plant)
+
+
+def run_robustness(spec: Robustness, log: bool = True) -> pd.DataFrame:
+    plant = spec.study.plant
+    rows = []
+    for variant in _variants(spec):
+        simulated = (
+            mismatched_plant(plant, variant["level"], variant["seed"])
+            if variant["sweep"] == "mismatch"
+            else None
+        )
+        noise = (
+            variant["level"] * _state_scale(plant, variant["scenario"])
+            if (variant["sweep"] == "noise")
+            else 0.0
+        )
+        specs = [spec.relaxed] + ([] if variant.get("only_relaxed") else list(spec.constrained))
+        for controller_spec in specs:
+            traj = simulate(
+                plant,
+                variant["scenario"],
+                _build(controller_spec, variant, plant),
+                simulated,
+                noise_std=noise,
+                noise_seed=variant["seed"],
+            )
+            m = run_metrics(traj)
+            rows.append(
+                {
+                    "sweep": variant["sweep"],
+                    "level": variant["level"],
+                    "seed": variant["seed"],
+                    "controller": controller_spec.name,
+                    "solver": m["solver"],
+                    "status": m["status"],
+                    "steps": m["steps"],
+                    "bounded": m["status"] == "ok",
+                    "within_bounds": m["status"] == "ok"
+                    and m["max_viol_y"] <= VIOLATION_TOL
+                    and m["max_viol_u"] <= VIOLATION_TOL,
+                    "max_viol_y": m["max_viol_y"],
+                    "max_viol_u": m["max_viol_u"],
+                    **{k: v for k, v in m.items() if k.startswith("iae_y")},
+                }
+            )
+            if log:
+                print(
+                    f"  {spec.name}: {variant['sweep']} {variant['level']} "
+                    f"seed {variant['seed']} / {controller_spec.name}: {m['status']}"
+                )
+    return _relative_cost(pd.DataFrame(rows), spec)
+
+
+def _relative_cost(frame: pd.DataFrame, spec: Robustness) -> pd.DataFrame:
+    """Mean over outputs of IAE / IAE of the first constrained baseline on the same
+    variant (the nominal baseline for alpha variants, where baselines do not run)."""
+    if not spec.constrained:
+        frame["relative_cost"] = math.nan
+        return frame
+    iae = [c for c in frame.columns if c.startswith("iae_y")]
+    ref = frame[frame["controller"] == spec.constrained[0].name]
+    ref = ref.set_index(["sweep", "level", "seed"])[iae]
+    nominal = ref.loc[("nominal", 1.0, 0)]
+
+    def cost(row: pd.Series) -> float:
+        key = (row["sweep"], row["level"], row["seed"])
+        base = ref.loc[key] if key in ref.index else nominal
+        if not row["bounded"]:
+            return math.nan
+        return float(np.mean([row[c] / base[c] for c in iae if base[c] > 0]))
+
+    frame["relative_cost"] = frame.apply(cost, axis=1)
+    return frame
+
+
+def summary_markdown(spec: Robustness, frame: pd.DataFrame) -> str:
+    from mpcbench.report import _fmt
+
+    base = spec.constrained[0].name if spec.constrained else "-"
+    lines = [
+        f"# Robustness `{spec.name}`",
+        "",
+        spec.description,
+        "",
+        f"Base study `{spec.study.name}` (scenario `{spec.study.scenarios[0].name}`). "
+        "Bounded: the run did not diverge. Within bounds: no output or input violation "
+        f"above {VIOLATION_TOL:g} (true outputs, also under noise). Relative cost: mean "
+        f"over outputs of IAE / IAE of `{base}` on the same variant (median over the "
+        "bounded runs).",
+        "",
+        "| sweep | levels | controller | runs | bounded | within bounds | relative cost |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for (sweep, controller), rows in frame.groupby(["sweep", "controller"], sort=False):
+        levels = ", ".join(_fmt(v) for v in sorted(rows["level"].unique()))
+        cost = rows["relative_cost"].dropna()
+        lines.append(
+            f"| {sweep} | {levels} | {controller} | {len(rows)} | "
+            f"{rows['bounded'].mean():.0%} | {rows['within_bounds'].mean():.0%} | "
+            f"{_fmt(float(cost.median())) if len(cost) else '-'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_robustness(spec: Robustness, frame: pd.DataFrame, out_dir: Path) -> Path:
+    import hashlib
+    import json
+    import shutil
+
+    from mpcbench.report import _strict_json, _swap_into_place, environment
+
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = out_dir.parent / f".{out_dir.name}.tmp"
+    shutil.rmtree(staging, ignore_errors=True)
+    try:
+        staging.mkdir()
+        frame.to_csv(staging / "runs.csv", index=False)
+        (staging / "summary.md").write_text(summary_markdown(spec, frame))
+        record = {
+            "robustness": spec.name,
+            "file": str(spec.source),
+            "file_sha256": hashlib.sha256(spec.source.read_bytes()).hexdigest(),
+            "study_sha256": spec.study.sha256,
+            "sweeps": spec.sweeps,
+            **environment(),
+        }
+        text = json.dumps(_strict_json(record), indent=2, allow_nan=False)
+        (staging / "manifest.json").write_text(text + "\n")
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    _swap_into_place(staging, out_dir)
+    return out_dir
