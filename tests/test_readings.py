@@ -136,3 +136,30 @@ def test_diverged_readings_show_no_iae_ratio(jet_readings: Path) -> None:
             line = next(x for x in versus.splitlines() if x.startswith(f"| {name} | "))
             step = int(row["diverged_step"])
             assert line.count(f"diverged at step {step} |") == 2  # one per output, no ratio
+
+
+def test_max_c_rule_for_two_inputs() -> None:
+    # nr = nu = 2, both outputs inside, alpha = 1. Inputs: u^ = (0.3, 0.9) from the
+    # histories (0.2, 0.1, 0.1) and (0.5, 0.1, 0.1): c = (1 / 0.7, 1 / 0.1). 'paired'
+    # gives output p the c of input p; 'max' gives every output max(c) = 10 (the rule
+    # for nr != nu). Output 1: y^ = 0.5, w = 1, bounds [0, 2] -> sigma = 2; output 2 the same.
+    bounded = READINGS["bounded"][0]
+    paired = weights_function(2, 2, bounded)
+    max_c = weights_function(2, 2, READINGS["bounded-max-c"][0])
+    args = (
+        [0.5, 0.5],
+        [0.5, 0.5],
+        [0.2, 0.5],
+        [0.1, 0.1],
+        [0.1, 0.1],
+        [1.0, 1.0],
+        [0.0, 0.0],
+        [2.0, 2.0],
+        [-1.0, -1.0],
+        [1.0, 1.0],
+        1.0,
+    )
+    q_paired = paired(*args)[0].full().ravel()
+    q_max = max_c(*args)[0].full().ravel()
+    np.testing.assert_allclose(q_paired, math.exp(2.0) * np.array([1 / 0.7, 1 / 0.1]), rtol=1e-9)
+    np.testing.assert_allclose(q_max, math.exp(2.0) * np.array([10.0, 10.0]), rtol=1e-9)
