@@ -14,6 +14,7 @@ import platform
 import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
@@ -86,12 +87,19 @@ def write_suite_results(
 ) -> Path:
     """Write one or more studies' results into one folder (a suite such as bench_paper:
     metrics.csv has all rows, summary.md one section per study)."""
+    return write_atomically(out_dir, lambda staging: _write_all(suite, parts, staging))
+
+
+def write_atomically(out_dir: Path, write: Callable[[Path], None]) -> Path:
+    """Let `write` fill a staging folder beside out_dir, then swap it into place in one
+    rename; on any failure the staging folder is removed and out_dir is untouched."""
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     staging = out_dir.parent / f".{out_dir.name}.tmp"
     shutil.rmtree(staging, ignore_errors=True)
     try:
-        _write_all(suite, parts, staging)
+        staging.mkdir()
+        write(staging)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
@@ -102,7 +110,7 @@ def write_suite_results(
 def _write_all(
     suite: Suite | None, parts: list[tuple[Study, list[RunResult]]], staging: Path
 ) -> None:
-    (staging / "trajectories").mkdir(parents=True)
+    (staging / "trajectories").mkdir()
     all_results = [r for _, results in parts for r in results]
     metrics_frame(all_results).to_csv(staging / "metrics.csv", index=False)
     for result in all_results:

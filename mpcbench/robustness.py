@@ -279,16 +279,10 @@ def summary_markdown(spec: Robustness, frame: pd.DataFrame) -> str:
 def write_robustness(spec: Robustness, frame: pd.DataFrame, out_dir: Path) -> Path:
     import hashlib
     import json
-    import shutil
 
-    from mpcbench.report import _strict_json, _swap_into_place, environment
+    from mpcbench.report import _strict_json, environment, write_atomically
 
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = out_dir.parent / f".{out_dir.name}.tmp"
-    shutil.rmtree(staging, ignore_errors=True)
-    try:
-        staging.mkdir()
+    def write(staging: Path) -> None:
         frame.to_csv(staging / "runs.csv", index=False)
         (staging / "summary.md").write_text(summary_markdown(spec, frame))
         record = {
@@ -301,8 +295,5 @@ def write_robustness(spec: Robustness, frame: pd.DataFrame, out_dir: Path) -> Pa
         }
         text = json.dumps(_strict_json(record), indent=2, allow_nan=False)
         (staging / "manifest.json").write_text(text + "\n")
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    _swap_into_place(staging, out_dir)
-    return out_dir
+
+    return write_atomically(out_dir, write)

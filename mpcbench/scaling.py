@@ -273,20 +273,15 @@ def write_scaling(spec: Scaling, frame: pd.DataFrame, out_dir: Path) -> Path:
     """metrics.csv, summary.md, manifest.json and figures/scaling.png, all or nothing."""
     import hashlib
     import json
-    import shutil
 
-    from mpcbench.report import _strict_json, _swap_into_place, environment
+    from mpcbench.report import _strict_json, environment, write_atomically
 
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = out_dir.parent / f".{out_dir.name}.tmp"
-    shutil.rmtree(staging, ignore_errors=True)
-    try:
+    def write(staging: Path) -> None:
         (staging / "figures").mkdir(parents=True)
-        frame = frame.sort_values(["controller", "solver", "n", "nu", "N"], kind="stable")
-        frame.to_csv(staging / "metrics.csv", index=False)
-        exponents = growth_exponents(frame)
-        (staging / "summary.md").write_text(summary_markdown(spec, frame, exponents))
+        rows = frame.sort_values(["controller", "solver", "n", "nu", "N"], kind="stable")
+        rows.to_csv(staging / "metrics.csv", index=False)
+        exponents = growth_exponents(rows)
+        (staging / "summary.md").write_text(summary_markdown(spec, rows, exponents))
         record = {
             "scaling": spec.name,
             "file": str(spec.source),
@@ -303,9 +298,6 @@ def write_scaling(spec: Scaling, frame: pd.DataFrame, out_dir: Path) -> Path:
         }
         text = json.dumps(_strict_json(record), indent=2, allow_nan=False)
         (staging / "manifest.json").write_text(text + "\n")
-        scaling_figure(frame, staging / "figures" / "scaling.png")
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    _swap_into_place(staging, out_dir)
-    return out_dir
+        scaling_figure(rows, staging / "figures" / "scaling.png")
+
+    return write_atomically(out_dir, write)
