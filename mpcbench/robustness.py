@@ -9,9 +9,9 @@ audit (one relaxed law, constrained baselines with one solver each) and the swee
 - noise: relative levels of Gaussian state-measurement noise, `seeds` draws each; the
   standard deviation of state i is level x the largest |x_i| among the steady states
   of the scenario's references (so the level means the same for every state);
-- mismatch: `draws` simulated plants whose continuous-time Ac, Bc entries are scaled
-  by independent factors in [1 - size, 1 + size] (the controller keeps the nominal
-  model);
+- mismatch: `draws` simulated plants whose physical parameters (or, for a plant given
+  by matrices, continuous-time Ac, Bc entries) are scaled by independent factors in
+  [1 - size, 1 + size] (the controller keeps the nominal model);
 - same_instant: every bound change of the scenario moved to the nearest reference
   change, so bounds and references change together.
 
@@ -91,11 +91,18 @@ def load_robustness(path: Path) -> Robustness:
 
 
 def mismatched_plant(plant: Plant, size: float, seed: int) -> Plant:
-    """The plant with every Ac, Bc entry scaled by an independent factor in
-    [1 - size, 1 + size], discretised again by zero-order hold."""
+    """The simulated plant of a mismatch draw. A plant with physical parameters (the
+    tape: K, D, r1, r2, J1, J2, Kt, b) gets each parameter scaled by an independent
+    factor in [1 - size, 1 + size]; a plant given by its matrices (the 747's stability
+    derivatives) gets every Ac, Bc entry scaled so. Then zero-order hold again."""
+    rng = np.random.default_rng(seed)
+    if plant.parameters and plant.name == "tape_transport":
+        from plants import tape_transport
+
+        scaled = {k: v * rng.uniform(1 - size, 1 + size) for k, v in plant.parameters.items()}
+        return replace(tape_transport.plant(scaled), name=f"{plant.name}-mismatch{seed}")
     if plant.Ac is None or plant.Bc is None or plant.Cc is None:
         raise InputError(f"robustness.mismatch: plant {plant.name} has no continuous model")
-    rng = np.random.default_rng(seed)
     Ac = plant.Ac * rng.uniform(1 - size, 1 + size, plant.Ac.shape)
     Bc = plant.Bc * rng.uniform(1 - size, 1 + size, plant.Bc.shape)
     labels = {

@@ -40,11 +40,18 @@ def test_same_instant_moves_each_bound_change_to_the_nearest_reference_change() 
     assert np.array_equal(moved.reference, scenario.reference)
 
 
-def test_mismatch_scales_every_continuous_entry_within_the_size() -> None:
+def test_mismatch_scales_the_tape_parameters_within_the_size() -> None:
     plant = get_plant("tape_transport")
     first = robustness.mismatched_plant(plant, 0.2, 3)
     again = robustness.mismatched_plant(plant, 0.2, 3)
     assert np.array_equal(first.A, again.A)  # seeded
+    ratios = np.array([first.parameters[k] / v for k, v in plant.parameters.items()])
+    assert np.all((ratios >= 0.8) & (ratios <= 1.2)) and not np.allclose(ratios, 1.0)
+
+
+def test_mismatch_scales_every_continuous_entry_of_a_matrix_plant() -> None:
+    plant = get_plant("boeing747_lateral")
+    first = robustness.mismatched_plant(plant, 0.2, 3)
     nonzero = plant.Ac != 0
     ratio = first.Ac[nonzero] / plant.Ac[nonzero]
     assert np.all((ratio >= 0.8) & (ratio <= 1.2)) and not np.allclose(ratio, 1.0)
