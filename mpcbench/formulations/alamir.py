@@ -99,5 +99,4 @@ def alamir_condensed(plant: Plant, settings: AlamirSettings) -> QPFormulation:
         incremental=False,
         closed_loop=plant.A - plant.B @ K_N,
         settings={"formulation": name, **settings.as_dict()},
-        symbols={"z": z, "J": J, "g": g},
     )

@@ -181,5 +181,4 @@ def alamir_sparse(plant: Plant, settings: AlamirSettings) -> QPFormulation:
         closed_loop=alamir_condensed(plant, replace(settings, soft_outputs=False)).closed_loop,
         settings={"formulation": name, **settings.as_dict()},
         stages=layout.stages,
-        symbols={"z": z, "J": J, "g": g},
     )

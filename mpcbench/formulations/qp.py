@@ -9,7 +9,7 @@ affine in p and become one CasADi Function called every step.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -52,7 +52,6 @@ class QPFormulation:
     closed_loop: np.ndarray
     settings: dict[str, object]
     stages: Stages | None = None
-    symbols: dict[str, ca.SX] = field(default_factory=dict)
 
     def step_data(self) -> StepData:
         return StepData(self.step_function)

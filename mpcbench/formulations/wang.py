@@ -133,5 +133,4 @@ def wang_delta_u(plant: Plant, settings: WangSettings) -> QPFormulation:
         incremental=True,
         closed_loop=A_a - B_a @ K_mpc,
         settings={"formulation": "wang", **settings.as_dict()},
-        symbols={"z": dU, "J": J, "g": g},
     )

@@ -205,22 +205,6 @@ def check_step_data(shape: QPShape, step: QPStep) -> str:
     return "a bound infinite on the wrong side"
 
 
-def rows_as_inequalities(
-    A: np.ndarray, lower: np.ndarray, upper: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Two-sided rows as one-sided `G x <= h`, keeping finite sides only.
-
-    Returns G, h and the sign (+1 upper side, -1 lower side) of each kept row, so
-    duals map back as y_row += sign * lambda.
-    """
-    up = np.isfinite(upper)
-    lo = np.isfinite(lower)
-    G = np.vstack([A[up], -A[lo]])
-    h = np.concatenate([upper[up], -lower[lo]])
-    sign = np.concatenate([np.ones(up.sum()), -np.ones(lo.sum())])
-    return G, h, sign
-
-
 class Stopwatch:
     """perf_counter_ns split into named laps (update, solve) for a backend's timings."""
 
