@@ -478,7 +478,31 @@ def _constrained(spec: ControllerSpec, plant: Plant) -> ConstrainedMPC:
     return controller
 
 
+_FORMULATIONS: dict[tuple[object, ...], QPFormulation] = {}
+"""Formulations already built: every backend of a controller (and every repeat) solves
+the same QP, and building it symbolically costs far more than a run at large N. A
+formulation is read-only once built (each controller makes its own step buffer)."""
+
+
 def _formulation(kind: str, plant: Plant, N: int, s: dict[str, Any], name: str) -> QPFormulation:
+    fields = {k: v for k, v in s.items() if k in {"q", "r", "Nc", "dumin", "dumax"} | SOFT_FIELDS}
+    key = (
+        kind,
+        N,
+        repr(sorted(fields.items())),
+        plant.Ts,
+        *(m.tobytes() + str(m.shape).encode() for m in (plant.A, plant.B, plant.C)),
+    )
+    if key not in _FORMULATIONS:
+        if len(_FORMULATIONS) > 64:
+            _FORMULATIONS.clear()
+        _FORMULATIONS[key] = _build_formulation(kind, plant, N, s, name)
+    return _FORMULATIONS[key]
+
+
+def _build_formulation(
+    kind: str, plant: Plant, N: int, s: dict[str, Any], name: str
+) -> QPFormulation:
     from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
     from mpcbench.formulations.wang import WangSettings, wang_delta_u
 
