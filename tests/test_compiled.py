@@ -11,6 +11,7 @@ import zlib
 import numpy as np
 import pytest
 from reference import random_plant
+from test_formulation import make_plant
 
 from mpcbench.fastpaths.compiled import CompiledPath, CompilerUnavailable, find_compiler
 from mpcbench.formulations.relaxed import READINGS, reading_from_spec, weights_function
@@ -24,23 +25,6 @@ except CompilerUnavailable as exc:
 
 READING_NAMES = ["bounded", "exp-times-c"]
 RANDOM_CASES = [(3, 1, 1, 5), (3, 2, 2, 8), (5, 3, 3, 12)]  # n, nu, nr, N (paired: nr == nu)
-
-
-def make_plant(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> Plant:
-    n, nu, nr = A.shape[0], B.shape[1], C.shape[0]
-    return Plant(
-        name="random",
-        A=A,
-        B=B,
-        C=C,
-        Ts=1.0,
-        state_names=tuple(f"x{i}" for i in range(n)),
-        state_units=("-",) * n,
-        input_names=tuple(f"u{i}" for i in range(nu)),
-        input_units=("-",) * nu,
-        output_names=tuple(f"y{i}" for i in range(nr)),
-        output_units=("-",) * nr,
-    )
 
 
 def bundled(name: str, N: int, alpha: float) -> tuple[Plant, int, float]:

@@ -35,6 +35,8 @@ STUDIES = Path(__file__).resolve().parent.parent / "studies"
 DENSE = [name for name in solvers.installed() if name != "hpipm"]
 PAPER = {"tape": ("paper_tape.toml", [10.0, 100.0]), "jet": ("paper_jet.toml", [10.0, 10.0])}
 
+TAPE_BOUNDS = {"ymin": [-1.0, -0.2], "ymax": [4.0, 0.4], "umin": [-1.0, -0.1], "umax": [2.0, 0.6]}
+"""The tape bounds of paper_tape.toml at t = 0."""
 SMALL_SCENARIO = {
     "name": "s",
     "duration_s": 1.0,
@@ -140,13 +142,12 @@ def _infeasible_scenario(plant: Plant) -> Scenario:
     # From t = 1 s the speed must stay above 2.5 m/s while the input bounds drop to
     # (0.2, 0.3) V; about (0.15, 0.24) V hold 1 m/s in steady state, so 2.5 m/s is out
     # of reach and the hard output rows are infeasible from step 10 on.
-    start = {"ymin": [-1.0, -0.2], "ymax": [4.0, 0.4], "umin": [-1.0, -0.1], "umax": [2.0, 0.6]}
     return Scenario.from_changes(
         "infeasible",
         plant,
         3.0,
         [(0.0, [0.0, 0.0]), (0.1, [1.0, 0.05])],
-        [(0.0, start), (1.0, {"ymin": [2.5, -0.2], "umax": [0.2, 0.3]})],
+        [(0.0, TAPE_BOUNDS), (1.0, {"ymin": [2.5, -0.2], "umax": [0.2, 0.3]})],
     )
 
 
@@ -301,13 +302,12 @@ def test_study_runs_one_row_per_backend_and_names_missing_solvers(monkeypatch) -
 def _output_bound_scenario(plant: Plant) -> Scenario:
     # The speed reference 1.5 m/s lies above the speed bound 1.2 m/s from t = 1 s, so
     # the output rows are active at the optimum (the input bounds are not).
-    bounds = {"ymin": [-1.0, -0.2], "ymax": [4.0, 0.4], "umin": [-1.0, -0.1], "umax": [2.0, 0.6]}
     return Scenario.from_changes(
         "output-bound",
         plant,
         3.0,
         [(0.0, [0.0, 0.0]), (0.2, [1.5, 0.05])],
-        [(0.0, bounds), (1.0, {"ymax": [1.2, 0.4]})],
+        [(0.0, TAPE_BOUNDS), (1.0, {"ymax": [1.2, 0.4]})],
     )
 
 
