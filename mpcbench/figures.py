@@ -13,10 +13,19 @@ from mpcbench.simulate import Trajectory  # noqa: E402
 
 
 def trajectory_figure(traj: Trajectory, path: Path) -> None:
-    plant = traj.plant
+    """Draw and save; the figure is closed whatever happens (the caller records errors)."""
     has_weights = traj.q is not None
     rows = 3 if has_weights else 2
     fig, axes = plt.subplots(rows, 2, figsize=(10, 2.6 * rows), sharex=True, squeeze=False)
+    try:
+        _draw(traj, fig, axes, has_weights)
+        fig.savefig(path, dpi=80)
+    finally:
+        plt.close(fig)
+
+
+def _draw(traj: Trajectory, fig: plt.Figure, axes: object, has_weights: bool) -> None:
+    plant = traj.plant
     for i in range(min(plant.nr, 2)):
         ax = axes[0, i]
         ax.plot(traj.t, traj.y[:, i], label=f"y{i + 1}")
@@ -42,12 +51,10 @@ def trajectory_figure(traj: Trajectory, path: Path) -> None:
             ax.legend(loc="best", fontsize=7)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    status = (
-        traj.run_status if traj.diverged_step is None else f"diverged at step {traj.diverged_step}"
-    )
+    status = traj.run_status
+    if traj.stop_step is not None:
+        status += f" at step {traj.stop_step}"
     fig.suptitle(
         f"{plant.name} / {traj.scenario.name} / {traj.controller_name} ({traj.solver}): {status}"
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)

@@ -13,11 +13,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mpcbench.tolerance import violated, violation_amount
+
 if TYPE_CHECKING:
     from mpcbench.simulate import Trajectory
-
-VIOLATION_TOL = 1e-9
-"""Absolute violation above which a step counts in viol_steps_* (solver round-off stays out)."""
 
 STEP_TOL = 1e-12
 """Reference changes smaller than this are not steps (no overshoot or settling to measure)."""
@@ -127,19 +126,20 @@ def timing_stats(step_ns: np.ndarray) -> dict[str, float]:
     }
 
 
-def _violations(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Per-step, per-signal amount outside [lo, hi] (0 inside; infinite bounds never bind)."""
+def _violation_metrics(
+    v: np.ndarray, lo: np.ndarray, hi: np.ndarray, Ts: float, suffix: str
+) -> dict[str, object]:
+    """max_viol (worst signal, worst step), int_viol (summed over signals, times Ts) and
+    viol_steps (steps beyond mpcbench.tolerance). Rows without a value (the input of a
+    stopped run's last row) are skipped."""
     v, lo, hi = _as_columns(v), _as_columns(lo), _as_columns(hi)
-    return np.maximum(0.0, np.maximum(v - hi, lo - v))
-
-
-def _violation_metrics(viol: np.ndarray, Ts: float, suffix: str) -> dict[str, object]:
-    """max_viol (worst signal, worst step) and int_viol (summed over signals, times Ts)."""
-    per_step = viol.max(axis=1) if viol.size else np.zeros(0)
+    v = np.where(np.isnan(v), np.clip(0.0, lo, hi), v)
+    amount = violation_amount(v, lo, hi)
+    per_step = amount.max(axis=1) if amount.size else np.zeros(0)
     return {
         f"max_viol_{suffix}": float(per_step.max()) if per_step.size else 0.0,
-        f"int_viol_{suffix}": float(viol.sum()) * Ts,
-        f"viol_steps_{suffix}": int(np.count_nonzero(per_step > VIOLATION_TOL)),
+        f"int_viol_{suffix}": float(amount.sum()) * Ts,
+        f"viol_steps_{suffix}": int(np.count_nonzero(violated(v, lo, hi).any(axis=1))),
     }
 
 
@@ -173,8 +173,8 @@ def _step_extremes(traj: Trajectory, nr: int) -> dict[str, float]:
 def _constraints(traj: Trajectory) -> dict[str, object]:
     """Output then input violation metrics, keys in the documented CSV order."""
     Ts = float(traj.plant.Ts)
-    y = _violation_metrics(_violations(traj.y, traj.ymin, traj.ymax), Ts, "y")
-    u = _violation_metrics(_violations(traj.u, traj.umin, traj.umax), Ts, "u")
+    y = _violation_metrics(traj.y, traj.ymin, traj.ymax, Ts, "y")
+    u = _violation_metrics(traj.u, traj.umin, traj.umax, Ts, "u")
     keys = ("max_viol_y", "int_viol_y", "max_viol_u", "int_viol_u", "viol_steps_y", "viol_steps_u")
     both = {**y, **u}
     return {key: both[key] for key in keys}
@@ -198,9 +198,10 @@ def repeat_timing(runs: list[Trajectory]) -> dict[str, float]:
     """Timing of one run repeated K times: per-step statistics over all K runs' steps;
     compute_s, total_s (and so the share) the median over the runs; the spread of the
     per-run medians. With K = 1 the spread columns equal the median."""
-    stats = timing_stats(np.concatenate([t.step_ns for t in runs]))
-    medians = [timing_stats(t.step_ns)["median_us"] for t in runs]
-    compute_s = float(np.median([timing_stats(t.step_ns)["total_s"] for t in runs]))
+    done = [t.step_ns[: t.steps] for t in runs]  # a stopped run's last row made no step
+    stats = timing_stats(np.concatenate(done))
+    medians = [timing_stats(ns)["median_us"] for ns in done]
+    compute_s = float(np.median([timing_stats(ns)["total_s"] for ns in done]))
     total_s = float(np.median([t.total_s for t in runs]))
     pct = 100.0 * compute_s / total_s if total_s > 0 else math.nan
     return {
@@ -220,24 +221,20 @@ def repeat_timing(runs: list[Trajectory]) -> dict[str, float]:
 def run_metrics(traj: Trajectory) -> dict[str, object]:
     """One flat row of metrics for `traj`, keys in the CSV column order.
 
-    Keys: plant, scenario, controller, solver, status, steps, steps_requested,
-    diverged_step, ill_conditioned_steps (steps solved by least squares),
-    failed_steps (constrained MPC: fallback input applied), inaccurate_steps (answer
-    applied although its residual check failed);
-    iae_y<i>, ise_y<i> per output; overshoot_pct_y<i>, settling_s_y<i>
-    per output (max over that output's steps; 0.0 when it has none, settling inf
-    when a step never settles); max_viol_y, int_viol_y, max_viol_u, int_viol_u,
-    viol_steps_y, viol_steps_u; sn_min, sn_max; step_us_median, step_us_p95,
-    step_us_max, compute_s, total_s, compute_pct, step_us_p99, repeats,
-    step_us_median_min, step_us_median_max (spread over repeats, see repeat_timing);
-    solve_us_median, solve_us_p95, iterations_max, primal_residual_max,
-    update_us_median, wrapper_us_median (constrained MPC only, else NaN; wrapper is
-    the controller call minus the backend's update and solve: QP data from CasADi,
-    data and residual checks); q<i>_min, q<i>_max, r<j>_min, r<j>_max (weight ranges).
+    Every column is documented in docs/metrics.md. In short: identity and status
+    (plant, scenario, controller, solver, status, steps done, steps_requested, complete,
+    stop_step, diverged_step, per-step status counts); tracking (iae, ise, overshoot,
+    settling per output, over the rows recorded: a run that is not `complete` has
+    them marked incomplete in the report and left out of every ratio and verdict);
+    violations (beyond mpcbench.tolerance); S_N range; timing of the timed window
+    (step_us_*), of the benchmark's work after it (verify_us_*), of the solve inside
+    the window; constraint activity (plan_breaks_*_steps: the unconstrained plan of
+    the controller's cost breaks a bound over its horizon; active_*_steps: constrained
+    MPC's applied solution has an active constraint); weight ranges.
 
-    An empty trajectory (diverged at step 0) still gives the full row so the CSV
-    keeps its columns: tracking and timing metrics NaN (total_s stays the measured
-    loop time), violations 0, steps 0. Output count comes from the plant for that reason.
+    An empty trajectory (stopped at step 0) still gives the full row so the CSV keeps
+    its columns: tracking and timing metrics NaN (total_s stays the measured loop
+    time), steps 0. Output count comes from the plant for that reason.
     """
     head: dict[str, object] = {
         "plant": traj.plant.name,
@@ -247,21 +244,36 @@ def run_metrics(traj: Trajectory) -> dict[str, object]:
         "status": traj.run_status,
         "steps": int(traj.steps),
         "steps_requested": int(traj.scenario.steps),
+        "complete": bool(traj.complete),
+        "stop_step": None if traj.stop_step is None else int(traj.stop_step),
         "diverged_step": None if traj.diverged_step is None else int(traj.diverged_step),
         "ill_conditioned_steps": sum(s == "ill-conditioned" for s in traj.status),
         "failed_steps": sum(s == "failed" for s in traj.status),
         "inaccurate_steps": sum(s == "inaccurate" for s in traj.status),
+        "law_failed_steps": sum(s == "law-failed" for s in traj.status),
     }
     return {
         **head,
         **_integrals(traj, traj.plant.nr),
         **_step_extremes(traj, traj.plant.nr),
         **_constraints(traj),
+        **_activity(traj),
         **_sn_range(traj.sn),
         **_timing(traj),
         **_solver_stats(traj),
         **_weight_ranges(traj),
     }
+
+
+def _activity(traj: Trajectory) -> dict[str, float]:
+    """Steps flagged by the controller's after-the-clock activity check (NaN when the
+    controller does not report the flag: only constrained MPC has active constraints)."""
+    row: dict[str, float] = {}
+    for key in ("plan_breaks_y", "plan_breaks_u", "active_y", "active_u"):
+        values = traj.extras.get(key)
+        flags = np.asarray(values, dtype=float) if values is not None else np.array([])
+        row[f"{key}_steps"] = float(np.nansum(flags)) if np.isfinite(flags).any() else math.nan
+    return row
 
 
 def _weight_ranges(traj: Trajectory) -> dict[str, float]:
@@ -277,27 +289,37 @@ def _weight_ranges(traj: Trajectory) -> dict[str, float]:
 
 
 def _solver_stats(traj: Trajectory) -> dict[str, object]:
-    """Backend figures of a constrained MPC run: the solve call alone (without the data
-    update and the residual checks), iterations and the largest recomputed primal
-    residual. NaN for laws without a QP solver."""
+    """The timed window split: the solve inside it (a QP backend's solve call; the closed
+    form's linear algebra), the backend's data update (constrained MPC only), the rest of
+    the window (QP data, input extraction, weights), and the benchmark's work after the
+    clock (verify_us: checks, fallback, S_N, logging); iterations and the largest
+    recomputed primal residual of constrained MPC. NaN where a law has no such part."""
 
     def column(key: str) -> np.ndarray:
         values = traj.extras.get(key)
-        return np.asarray(values, dtype=float) if values is not None else np.array([])
+        return (
+            np.asarray(values, dtype=float) if values is not None else np.full(traj.steps, np.nan)
+        )
 
-    keys = ("solve_us_median", "solve_us_p95", "iterations_max", "primal_residual_max")
-    keys += ("update_us_median", "wrapper_us_median")
-    solve_us = column("solve_us")
-    if not np.any(np.isfinite(solve_us)):
-        return dict.fromkeys(keys, math.nan)
-    update_us = column("update_us")
-    wrapper_us = traj.step_ns / 1e3 - update_us - solve_us
-    values = (
-        np.nanmedian(solve_us),
-        np.nanpercentile(solve_us, 95),
-        np.nanmax(column("iterations")),
-        np.nanmax(column("primal_residual")),
-        np.nanmedian(update_us),
-        np.nanmedian(wrapper_us),
-    )
-    return {key: float(value) for key, value in zip(keys, values, strict=True)}
+    def stat(values: np.ndarray, q: float | None = None) -> float:
+        values = values[np.isfinite(values)]
+        if values.size == 0:
+            return math.nan
+        if q == 100:
+            return float(np.max(values))
+        return float(np.median(values) if q is None else np.percentile(values, q))
+
+    done = slice(0, traj.steps)
+    step_us = traj.step_ns[done] / 1e3
+    solve_us, update_us = column("solve_us")[done], column("update_us")[done]
+    verify_us = traj.verify_ns[done] / 1e3
+    return {
+        "solve_us_median": stat(solve_us),
+        "solve_us_p95": stat(solve_us, 95),
+        "update_us_median": stat(update_us),
+        "wrapper_us_median": stat(step_us - np.nan_to_num(update_us) - solve_us),
+        "verify_us_median": stat(verify_us),
+        "verify_us_p95": stat(verify_us, 95),
+        "iterations_max": stat(column("iterations"), 100),
+        "primal_residual_max": stat(column("primal_residual"), 100),
+    }

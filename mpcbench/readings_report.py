@@ -14,14 +14,15 @@ import pandas as pd
 
 from mpcbench.formulations.relaxed import READINGS
 from mpcbench.paper import PaperCase
+from mpcbench.tolerance import VIOLATION_RTOL
 
-VIOLATION_TOL = 1e-6
 SN_MARGIN = 0.05
 AXIS_FACTOR = 10.0
 REPRODUCES = (
-    f"the run stays bounded, no output or input leaves its bounds by more than "
-    f"{VIOLATION_TOL:g}, S_N stays within {SN_MARGIN:g} of the paper's figure range, and "
-    f"every weight stays below {AXIS_FACTOR:g} times the paper's figure axis"
+    f"the run's status is `ok` (every step done, finite weights, no output or input beyond "
+    f"its bounds by more than {VIOLATION_RTOL:g} x (1 + |bound|)), S_N stays within "
+    f"{SN_MARGIN:g} of the paper's figure range, and every weight stays below "
+    f"{AXIS_FACTOR:g} times the paper's figure axis"
 )
 
 
@@ -32,20 +33,22 @@ def _fmt(value: object) -> str:
 
 
 def _run_cell(row: pd.Series) -> str:
-    if row["status"] == "ok":
-        return "bounded"
-    step = row.get("diverged_step")
-    return str(row["status"]) + ("" if pd.isna(step) else f" at step {int(step)}")
+    """The run status, with where it stopped or how many steps the law failed."""
+    step = row.get("stop_step")
+    if step is not None and not pd.isna(step):
+        return f"{row['status']} at step {int(step)}"
+    failed = row.get("law_failed_steps")
+    if row["status"] == "law-failed" and failed is not None and not pd.isna(failed):
+        return f"law-failed ({int(failed)} steps)"
+    return str(row["status"])
 
 
 def verdict(row: pd.Series, paper: PaperCase, nr: int, nu: int) -> list[str]:
     """Reasons why a reading does not reproduce the paper (empty: it does)."""
     reasons = []
-    if row["status"] != "ok":
-        step = row.get("diverged_step")
-        where = "" if step is None or pd.isna(step) else f" at step {int(step)}"
-        reasons.append(f"{row['status']}{where}")
-    if row["max_viol_y"] > VIOLATION_TOL or row["max_viol_u"] > VIOLATION_TOL:
+    if row["status"] not in ("ok", "violated"):
+        reasons.append(_run_cell(row))
+    if row["viol_steps_y"] > 0 or row["viol_steps_u"] > 0:
         reasons.append(
             f"leaves its bounds (y by {_fmt(row['max_viol_y'])}, u by {_fmt(row['max_viol_u'])})"
         )
@@ -100,7 +103,7 @@ def readings_table(
             ]
         lines.append("| " + " | ".join(cells) + " |")
         verdicts[str(row["controller"])] = verdict(row, paper, nr, nu)
-    cells = ["**paper** (reported)", "bounded"]
+    cells = ["**paper** (reported)", "ok"]
     for i in range(nr):
         cells += [paper.overshoot_pct[i], _fmt(paper.settling_s[i]), "-"]
     cells += ["0", "0", "0/0", f"{_fmt(paper.sn_range[0])}-{_fmt(paper.sn_range[1])}"]
@@ -126,7 +129,7 @@ def readings_table(
 def _versus_constrained(rows: pd.DataFrame, relaxed: pd.DataFrame, nr: int) -> list[str]:
     """IAE of each reading relative to the constrained MPC run in the same study."""
     constrained = rows[~rows["controller"].isin(list(READINGS)) & (rows["solver"] != "closed-form")]
-    constrained = constrained[constrained["status"] == "ok"]
+    constrained = constrained[constrained.apply(_complete, axis=1)]
     if constrained.empty:
         return []
     ref = constrained.iloc[0]
@@ -142,7 +145,7 @@ def _versus_constrained(rows: pd.DataFrame, relaxed: pd.DataFrame, nr: int) -> l
         "|" + "---|" * len(header),
     ]
     for _, row in relaxed.iterrows():
-        if row["status"] != "ok":  # an IAE over a truncated run compares nothing
+        if not _complete(row):  # an IAE over a truncated run compares nothing
             ratios = [_run_cell(row)] * nr
         else:
             ratios = [
@@ -152,3 +155,8 @@ def _versus_constrained(rows: pd.DataFrame, relaxed: pd.DataFrame, nr: int) -> l
         cells = [str(row["controller"]), *ratios, _fmt(row["max_viol_y"]), _fmt(row["max_viol_u"])]
         lines.append("| " + " | ".join(cells) + " |")
     return lines + [""]
+
+
+def _complete(row: pd.Series) -> bool:
+    value = row.get("complete")
+    return bool(value) and not pd.isna(value)

@@ -28,6 +28,7 @@ from mpcbench.paper import PAPER_CASES, PaperCase
 from mpcbench.run import RunResult
 from mpcbench.simulate import Trajectory
 from mpcbench.study import Study, Suite
+from mpcbench.verdict import plant_verdict
 
 PACKAGES = (
     "mpcbench",
@@ -52,7 +53,7 @@ def trajectory_frame(traj: Trajectory) -> pd.DataFrame:
     """One row per step: k, t, w<i>, y<i>, u<i>, x<i>, bounds, sn, step_us, status, q<i>, r<i>
     (relaxed law), and for constrained MPC iterations, primal_residual, dual_residual,
     complementarity, objective, update_us, solve_us (NaN where no solve was made)."""
-    columns: dict[str, object] = {"k": np.arange(traj.steps), "t": traj.t}
+    columns: dict[str, object] = {"k": np.arange(len(traj.t)), "t": traj.t}
     for prefix, data in (
         ("w", traj.w),
         ("y", traj.y),
@@ -67,6 +68,7 @@ def trajectory_frame(traj: Trajectory) -> pd.DataFrame:
             columns[f"{prefix}{i + 1}"] = data[:, i]
     columns["sn"] = traj.sn
     columns["step_us"] = traj.step_ns / 1e3
+    columns["verify_us"] = traj.verify_ns / 1e3
     columns["status"] = traj.status
     for prefix, data in (("q", traj.q), ("r", traj.r)):
         if data is not None:
@@ -121,8 +123,14 @@ def _write_all(
             trajectory_frame(t).to_csv(
                 staging / "trajectories" / name, index=False, float_format="%.10g"
             )
+    figure_failures = _figures(all_results, staging / "figures")
     summaries = [summary_markdown(study, metrics_frame(results)) for study, results in parts]
     manifests = [manifest(study, results) for study, results in parts]
+    if figure_failures:
+        summaries[-1] += "\n**Figures that could not be drawn** (everything else is written):\n\n"
+        summaries[-1] += "".join(f"- `{name}`: {error}\n" for name, error in figure_failures)
+        for record in manifests:
+            record["figure_failures"] = [list(f) for f in figure_failures]
     if suite is None:
         summary, record = summaries[0], manifests[0]
     else:
@@ -139,7 +147,6 @@ def _write_all(
     (staging / "summary.md").write_text(summary)
     text = json.dumps(_strict_json(record), indent=2, allow_nan=False)
     (staging / "manifest.json").write_text(text + "\n")
-    _figures(all_results, staging / "figures")
 
 
 def _strict_json(value: object) -> object:
@@ -170,9 +177,12 @@ def _swap_into_place(staging: Path, out_dir: Path) -> None:
     shutil.rmtree(previous, ignore_errors=True)
 
 
-def _figures(results: list[RunResult], folder: Path) -> None:
+def _figures(results: list[RunResult], folder: Path) -> list[tuple[str, str]]:
+    """Draw the figures; one that cannot be drawn is recorded as (file name, error) and
+    the others, and every table, are still written."""
     from mpcbench.figures import trajectory_figure
 
+    failures: list[tuple[str, str]] = []
     folder.mkdir()
     drawn: set[tuple[str, str, str]] = set()
     for result in results:
@@ -185,7 +195,12 @@ def _figures(results: list[RunResult], folder: Path) -> None:
                 continue
             drawn.add(key)
             name = f"{t.plant.name}__{result.scenario}__{result.controller.name}__{t.solver}.png"
-            trajectory_figure(t, folder / name)
+            try:
+                trajectory_figure(t, folder / name)
+            except Exception as exc:  # a figure is not worth the study's tables
+                failures.append((name, f"{type(exc).__name__}: {exc}".splitlines()[0]))
+                (folder / name).unlink(missing_ok=True)
+    return failures
 
 
 def _fmt(value: object, digits: int = 3) -> str:
@@ -208,6 +223,9 @@ def summary_markdown(study: Study, metrics: pd.DataFrame) -> str:
         "settling is the 2 % band; S_N is computed outside the timed controller call.",
         "",
     ]
+    verdict = plant_verdict(metrics, plant.nr)
+    if verdict:
+        lines += [f"## Verdict: {plant.name}", ""] + verdict
     if study.warnings:
         lines += ["**Warnings at load time:**", ""] + [f"- {w}" for w in study.warnings] + [""]
     for scenario, rows in metrics.groupby("scenario", sort=True):
@@ -233,10 +251,13 @@ def _tracking_table(
         "max viol y",
         "max viol u",
         "viol steps y/u",
+        "avoidable viol steps y",
+        "plan breaks y/u",
+        "active y/u",
         "S_N min",
         "S_N max",
         "ill-cond. steps",
-        "failed / inaccurate steps",
+        "failed / inaccurate / law-failed steps",
     ]
     lines = [
         f"### Tracking, constraints and stability: scenario `{scenario}`",
@@ -246,40 +267,68 @@ def _tracking_table(
     ]
     for _, row in rows.iterrows():
         cells = [row["controller"], row["solver"], _status_cell(row)]
+        incomplete = _incomplete_mark(row)
         for i in range(1, nr + 1):
             cells += [
-                _fmt(row.get(f"iae_y{i}")),
-                _fmt(row.get(f"overshoot_pct_y{i}")),
-                _fmt(row.get(f"settling_s_y{i}")),
+                _fmt(row.get(f"iae_y{i}")) + incomplete,
+                _fmt(row.get(f"overshoot_pct_y{i}")) + incomplete,
+                _fmt(row.get(f"settling_s_y{i}")) + incomplete,
             ]
         cells += [
             _fmt(row.get("max_viol_y")),
             _fmt(row.get("max_viol_u")),
             f"{_fmt(row.get('viol_steps_y'))}/{_fmt(row.get('viol_steps_u'))}",
+            _fmt(row.get("avoidable_viol_steps_y")),
+            _pair(row, "plan_breaks_y_steps", "plan_breaks_u_steps"),
+            _pair(row, "active_y_steps", "active_u_steps"),
             _fmt(row.get("sn_min")),
             _fmt(row.get("sn_max")),
             _fmt(row.get("ill_conditioned_steps")),
-            f"{_fmt(row.get('failed_steps'))}/{_fmt(row.get('inaccurate_steps'))}",
+            "/".join(
+                _fmt(row.get(k)) for k in ("failed_steps", "inaccurate_steps", "law_failed_steps")
+            ),
         ]
         lines.append("| " + " | ".join(map(str, cells)) + " |")
     if paper is not None:
         cells = ["**paper** (reported)", "MATLAB", "-"]
         for i in range(nr):
             cells += ["-", paper.overshoot_pct[i], _fmt(paper.settling_s[i])]
-        cells += ["-", "-", "-", _fmt(paper.sn_range[0]), _fmt(paper.sn_range[1]), "-", "-"]
+        cells += ["-"] * 6 + [_fmt(paper.sn_range[0]), _fmt(paper.sn_range[1]), "-", "-"]
         lines.append("| " + " | ".join(cells) + " |")
         lines += [
             "",
             f"Paper row: {paper.title}; its scenario is not published exactly, so tracking "
             "figures compare shapes, not the same signals. S_N range read off the paper's figure.",
         ]
+    lines += [
+        "",
+        "Violation steps count steps beyond 1e-6 x (1 + |bound|). 'avoidable': the applied "
+        "input led to an output violation at the next step although the hard-constrained "
+        "problem of that step was feasible. 'plan breaks': steps where the unconstrained plan "
+        "of the controller's own cost would break an output/input bound over its horizon. "
+        "'active': steps where constrained MPC's answer has an active output/input "
+        "constraint (from its duals). Marked *incomplete* cells come from a run that "
+        "stopped early (steps done / requested) and enter no ratio or verdict.",
+    ]
     return lines + [""]
 
 
 def _status_cell(row: pd.Series) -> str:
-    if row["status"] == "diverged":
-        return f"diverged at step {int(row['diverged_step'])}"
+    step = row.get("stop_step")
+    if step is not None and not pd.isna(step):
+        return f"{row['status']} at step {int(step)}"
     return str(row["status"])
+
+
+def _incomplete_mark(row: pd.Series) -> str:
+    complete = row.get("complete")
+    if complete is None or pd.isna(complete) or bool(complete):
+        return ""
+    return f" *incomplete {_fmt(row.get('steps'))}/{_fmt(row.get('steps_requested'))}*"
+
+
+def _pair(row: pd.Series, first: str, second: str) -> str:
+    return f"{_fmt(row.get(first))}/{_fmt(row.get(second))}"
 
 
 def _spread_cell(row: pd.Series) -> str:
@@ -290,23 +339,26 @@ def _spread_cell(row: pd.Series) -> str:
     return f"{low}-{high} ({int(repeats)} runs)"
 
 
+TIMING_COLUMNS = (
+    ("steps", "steps"),
+    ("total s", "total_s"),
+    ("computing u s", "compute_s"),
+    ("share %", "compute_pct"),
+    ("window median us", "step_us_median"),
+    ("window p95 us", "step_us_p95"),
+    ("window p99 us", "step_us_p99"),
+    ("window max us", "step_us_max"),
+    ("solve median us", "solve_us_median"),
+    ("update median us", "update_us_median"),
+    ("rest of window median us", "wrapper_us_median"),
+    ("verify median us", "verify_us_median"),
+    ("iterations max", "iterations_max"),
+)
+
+
 def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) -> list[str]:
-    header = [
-        "controller",
-        "solver",
-        "steps",
-        "total s",
-        "computing u s",
-        "share %",
-        "step median us",
-        "step p95 us",
-        "step p99 us",
-        "step max us",
-        "medians over repeats us",
-        "solve median us",
-        "wrapper median us",
-        "iterations max",
-    ]
+    header = ["controller", "solver", *(label for label, _ in TIMING_COLUMNS)]
+    header.insert(10, "medians over repeats us")
     lines = [
         f"### Execution time (as the paper's Tables 2/3): scenario `{scenario}`",
         "",
@@ -314,22 +366,9 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
         "|" + "---|" * len(header),
     ]
     for _, row in rows.iterrows():
-        cells = [
-            row["controller"],
-            row["solver"],
-            _fmt(row.get("steps")),
-            _fmt(row.get("total_s")),
-            _fmt(row.get("compute_s")),
-            _fmt(row.get("compute_pct")),
-            _fmt(row.get("step_us_median")),
-            _fmt(row.get("step_us_p95")),
-            _fmt(row.get("step_us_p99")),
-            _fmt(row.get("step_us_max")),
-            _spread_cell(row),
-            _fmt(row.get("solve_us_median")),
-            _fmt(row.get("wrapper_us_median")),
-            _fmt(row.get("iterations_max")),
-        ]
+        cells = [row["controller"], row["solver"]]
+        cells += [_fmt(row.get(key)) for _, key in TIMING_COLUMNS]
+        cells.insert(10, _spread_cell(row))
         lines.append("| " + " | ".join(map(str, cells)) + " |")
     if paper is not None:
         for timing in paper.timings:
@@ -341,20 +380,32 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
                 _fmt(timing.compute_s),
                 _fmt(timing.compute_pct),
                 _fmt(timing.compute_s / timing.steps * 1e6),
-                *["-"] * 7,
             ]
+            cells += ["-"] * (len(header) - len(cells))
             lines.append("| " + " | ".join(cells) + " |")
+    floor = rows["floor_us_median"] if "floor_us_median" in rows else pd.Series(dtype=float)
+    floor_text = (
+        f"{_fmt(float(floor.min()))}-{_fmt(float(floor.max()))} us (median of 2000 calls, "
+        "measured before each run)"
+        if floor.notna().any()
+        else "not measured"
+    )
     lines += [
         "",
-        "Our total is the closed-loop wall time (plant update, logging, S_N eigenvalues and "
-        "controller); the paper's total is its MATLAB script's. Paper rows are MATLAB 2019 "
-        "figures, not runs of ours; their per-step median column is computing u / steps. "
-        "For constrained MPC the step time is the whole controller call (QP data from "
-        "CasADi, the solver, the residual checks); 'solve median' is the backend's solve "
-        "call alone and 'wrapper' the controller call minus the backend's update and "
-        "solve. Warm-up steps are run untimed before each recorded run; S_N's eigenvalues "
-        "are computed outside the timed call. S_N of constrained MPC is that of its "
-        "unconstrained gain (Wang: on the augmented model).",
+        f"Harness floor (an empty controller call, timed as every law is): {floor_text}.",
+        "",
+        "The timed window is the same for every law (docs/timing.md): from the measured "
+        "state, reference and bounds to the applied input, including the law's own history "
+        "update. 'solve' is the solver's own call inside it (a QP backend's solve; the "
+        "closed form's linear algebra; the compiled path's C call), 'update' a QP backend's "
+        "data update, 'rest of window' the window minus both (QP data, weights, input "
+        "extraction). 'verify' is the benchmark's work after the clock, for every law: data "
+        "and residual checks, fallback, constraint-activity checks, S_N, logging. Our total "
+        "is the closed-loop wall time, verify included; the paper's total is its MATLAB "
+        "script's. Paper rows are MATLAB 2019 figures, not runs of ours; their per-step "
+        "median column is computing u / steps. Warm-up steps run untimed before each "
+        "recorded run. S_N of constrained MPC is that of its unconstrained gain (Wang: on "
+        "the augmented model).",
     ]
     return lines + [""]
 

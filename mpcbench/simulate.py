@@ -1,4 +1,4 @@
-"""The closed loop: plant, scenario, controller. Only the controller call is timed."""
+"""The closed loop: plant, scenario, controller. Only the controller's compute is timed."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from threadpoolctl import threadpool_limits
 from mpcbench.controllers.base import Bounds, Controller, StepResult
 from mpcbench.model import Plant
 from mpcbench.scenario import Scenario
+from mpcbench.tolerance import violated
 
 DIVERGENCE_FACTOR = 1e3
 """A run is 'diverged' once |y| exceeds this factor times the scenario's scale
@@ -24,9 +25,11 @@ class Trajectory:
 
     Row k holds x(k), y(k) = C x(k), the reference w(k) and bounds active at k, the
     input u(k) applied on [t_k, t_k + Ts), the weights the law used, S_N of eq. 23,
-    and the controller's wall time; `extras` holds per-step diagnostics the controller
-    reported (iterations, residuals, solve time). A run that diverged stops at the failing step:
-    rows cover 0..diverged_step - 1 only, so no NaN reaches a metric.
+    the controller's timed window (step_ns) and the benchmark's work after it
+    (verify_ns: checks, fallback, S_N, logging); `extras` holds per-step diagnostics the
+    controller reported (iterations, residuals, solve time, constraint activity). A run
+    that stopped early has one last row at `stop_step` with the state then and no input
+    (u, S_N NaN), so the state that ended it is on record.
     """
 
     plant: Plant
@@ -44,19 +47,29 @@ class Trajectory:
     umax: np.ndarray
     sn: np.ndarray
     step_ns: np.ndarray
+    verify_ns: np.ndarray
     status: list[str]
     q: np.ndarray | None
     r: np.ndarray | None
     total_s: float
     warmup_steps: int = 0
     run_status: str = "ok"
-    diverged_step: int | None = None
+    stop_step: int | None = None
     message: str = ""
     extras: dict[str, object] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
-        return len(self.t)
+        """Steps done: rows with an applied input (a stopped run's last row has none)."""
+        return len(self.t) - (self.stop_step is not None)
+
+    @property
+    def complete(self) -> bool:
+        return self.stop_step is None and self.steps == self.scenario.steps
+
+    @property
+    def diverged_step(self) -> int | None:
+        return self.stop_step if self.run_status == "diverged" else None
 
 
 def spectral_radius(A: np.ndarray, B: np.ndarray, K_N: np.ndarray) -> float:
@@ -76,14 +89,18 @@ def simulate(
     """Run `scenario` in closed loop.
 
     `simulated_plant` (default: `plant`) is the system the loop integrates, so a
-    mismatch study can give the controller the nominal model only. S_N uses the
-    controller's model and is computed outside the timed call. Garbage collection
-    is off and BLAS is pinned to one thread during the loop. With `warmup_steps`, the
-    controller first runs that many steps of the scenario untimed (first-call costs,
-    caches, JIT) and is then reset, so every step of the recorded run is counted.
-    With `noise_std` (a number or one per state), the controller sees the state plus
-    seeded Gaussian noise of that standard deviation (state units); the plant, the log
-    and the metrics use the true state.
+    mismatch study can give the controller the nominal model only. Only
+    `controller.compute` is timed (step_ns); `controller.finish` (the benchmark's
+    checks and fallback), S_N and logging are timed apart (verify_ns). S_N uses the
+    controller's model. Garbage collection is off and BLAS is pinned to one thread
+    during the loop. With `warmup_steps`, the controller first runs that many steps of
+    the scenario untimed (first-call costs, caches, JIT) and is then reset, so every
+    step of the recorded run is counted. With `noise_std` (a number or one per state),
+    the controller sees the state plus seeded Gaussian noise of that standard deviation
+    (state units); the plant, the log and the metrics use the true state.
+
+    A run that stops early (the plant left its scale, or a law failure under the
+    'stop' policy) logs the state at the stopping step as a last row without an input.
     """
     true_plant = simulated_plant or plant
     if warmup_steps:
@@ -91,64 +108,72 @@ def simulate(
     K = scenario.steps
     n, nu, nr = plant.n, plant.nu, plant.nr
     x_log = np.zeros((K, n))
-    u_log = np.zeros((K, nu))
-    q_log = np.zeros((K, nr))
-    r_log = np.zeros((K, nu))
-    sn = np.zeros(K)
+    u_log = np.full((K, nu), np.nan)
+    q_log = np.full((K, nr), np.nan)
+    r_log = np.full((K, nu), np.nan)
+    sn = np.full(K, np.nan)
     step_ns = np.zeros(K, dtype=np.int64)
+    verify_ns = np.zeros(K, dtype=np.int64)
     status: list[str] = []
     has_weights = False
     scale = _scale(scenario, K)
-    run_status, diverged_step, message = "ok", None, ""
+    stop_step, stop_status, message = None, "", ""
 
     diagnostics: dict[str, np.ndarray] = {}
     _reset(controller, scenario)
     x = scenario.x0.copy()
     noise = np.random.default_rng(noise_seed).standard_normal((K, n)) * noise_std
     gc_was_enabled = gc.isenabled()
-    loop_start = time.perf_counter_ns()
-    with threadpool_limits(limits=1):
+    clock = time.perf_counter_ns
+    loop_start = clock()
+    # A law that overflows is reported by its status, not by numpy warnings.
+    with threadpool_limits(limits=1), np.errstate(over="ignore", invalid="ignore"):
         gc.disable()
         try:
             for k in range(K):
+                x_log[k] = x
                 y = true_plant.C @ x
                 if not np.all(np.isfinite(x)) or np.max(np.abs(y)) > DIVERGENCE_FACTOR * scale:
-                    run_status, diverged_step = "diverged", k
+                    stop_step, stop_status = k, "diverged"
                     message = f"output left {DIVERGENCE_FACTOR:g} x the scenario scale at step {k}"
+                    status.append("diverged")
                     break
                 bounds = _bounds(scenario, k)
                 w_tilde = scenario.preview(k, controller.N, controller.preview)
                 x_measured = x + noise[k]
-                start = time.perf_counter_ns()
-                result = controller.step(x_measured, w_tilde, bounds)
-                step_ns[k] = time.perf_counter_ns() - start
-                if result.status == "diverged" or not np.all(np.isfinite(result.u)):
-                    run_status, diverged_step = "diverged", k
-                    message = f"step {k}: {result.message or 'non-finite input'}"
-                    break
-                x_log[k], u_log[k] = x, result.u
+                start = clock()
+                controller.compute(x_measured, w_tilde, bounds)
+                checked = clock()
+                step_ns[k] = checked - start
+                result = controller.finish(x_measured, w_tilde, bounds)
+                status.append(result.status)
                 if result.q is not None:
                     has_weights = True
                     q_log[k], r_log[k] = result.q, result.r
+                if result.stop or not np.all(np.isfinite(result.u)):
+                    stop_step, stop_status = k, "law-failed"
+                    message = f"step {k}: {result.message or 'non-finite input'}"
+                    verify_ns[k] = clock() - checked
+                    break
+                u_log[k] = result.u
                 sn[k] = _stability_indicator(plant, result)
                 for key, value in result.diagnostics.items():
                     diagnostics.setdefault(key, np.full(K, np.nan))[k] = value
-                status.append(result.status)
                 if result.status != "ok" and result.message and not message:
                     message = f"first {result.status} step {k}: {result.message}"
                 x = true_plant.A @ x + true_plant.B @ result.u
+                verify_ns[k] = clock() - checked
         finally:
             if gc_was_enabled:
                 gc.enable()
-    total_s = (time.perf_counter_ns() - loop_start) * 1e-9
-    steps = len(status)
-    rows = slice(0, steps)
-    return Trajectory(
+    total_s = (clock() - loop_start) * 1e-9
+    rows = slice(0, len(status))
+    traj = Trajectory(
         plant=plant,
         scenario=scenario,
         controller_name=controller.name,
         solver=controller.solver,
-        t=np.arange(steps) * plant.Ts,
+        t=np.arange(len(status)) * plant.Ts,
         x=x_log[rows],
         y=x_log[rows] @ true_plant.C.T,
         w=scenario.reference[rows],
@@ -159,16 +184,68 @@ def simulate(
         umax=scenario.umax[rows],
         sn=sn[rows],
         step_ns=step_ns[rows],
+        verify_ns=verify_ns[rows],
         status=status,
         q=q_log[rows] if has_weights else None,
         r=r_log[rows] if has_weights else None,
         total_s=total_s,
         warmup_steps=warmup_steps,
-        run_status=run_status,
-        diverged_step=diverged_step,
+        stop_step=stop_step,
         message=message,
         extras={key: values[rows] for key, values in diagnostics.items()},
     )
+    traj.run_status = run_status(traj, stop_status)
+    return traj
+
+
+def run_status(traj: Trajectory, stop_status: str = "") -> str:
+    """The run-status vocabulary (docs/statuses.md), from what happened:
+
+    'diverged' the plant left its scale; 'law-failed' the law produced non-finite
+    weights or inputs at some step (whatever its policy then did); 'violated' every step
+    done and some bound broken beyond the tolerance (mpcbench.tolerance); 'ok' otherwise.
+    """
+    if stop_status:
+        return stop_status
+    if "law-failed" in traj.status:
+        return "law-failed"
+    y_broken = violated(traj.y, traj.ymin, traj.ymax).any()
+    u_broken = violated(np.nan_to_num(traj.u, nan=0.0), traj.umin, traj.umax).any()
+    return "violated" if (y_broken or u_broken) else "ok"
+
+
+class EmptyController:
+    """A controller that computes nothing: timing it the way the loop times a law gives
+    the harness's floor (the cost of the call and the clock themselves)."""
+
+    def __init__(self, nu: int) -> None:
+        self._u = np.zeros(nu)
+
+    def compute(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> np.ndarray:
+        return self._u
+
+
+def timing_floor_ns(plant: Plant, scenario: Scenario, calls: int = 2000) -> dict[str, float]:
+    """Median and p95 (ns) of an empty controller call, timed as `simulate` times
+    `compute` (same clock, GC off, BLAS pinned, the same argument objects)."""
+    controller = EmptyController(plant.nu)
+    x = scenario.x0.copy()
+    bounds = _bounds(scenario, 0)
+    w_tilde = scenario.preview(0, 1, False)
+    ns = np.zeros(calls, dtype=np.int64)
+    clock = time.perf_counter_ns
+    gc_was_enabled = gc.isenabled()
+    with threadpool_limits(limits=1):
+        gc.disable()
+        try:
+            for i in range(calls):
+                start = clock()
+                controller.compute(x, w_tilde, bounds)
+                ns[i] = clock() - start
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+    return {"median_ns": float(np.median(ns)), "p95_ns": float(np.percentile(ns, 95))}
 
 
 def _warm_up(plant: Plant, scenario: Scenario, controller: Controller, steps: int) -> None:
@@ -180,7 +257,7 @@ def _warm_up(plant: Plant, scenario: Scenario, controller: Controller, steps: in
             result = controller.step(
                 x, scenario.preview(k, controller.N, controller.preview), _bounds(scenario, k)
             )
-            if result.status == "diverged" or not np.all(np.isfinite(result.u)):
+            if result.stop or not np.all(np.isfinite(result.u)):
                 return
             x = plant.A @ x + plant.B @ result.u
 

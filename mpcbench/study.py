@@ -11,6 +11,8 @@
     reading = "bounded"                 # from READINGS, or {base = ..., field = ...};
                                         # default "paper-literal"
     path = "dense"                      # or "riccati", "compiled", or a list: one run each
+    on_law_failure = "fallback"         # non-finite weights/input: hold the last input
+                                        # (clipped) and go on, or "stop" the run
     [[controllers]]
     type = "alamir"                     # constrained MPC: "alamir" (condensed),
                                         # "alamir-sparse" (multi-stage, for HPIPM), "wang"
@@ -68,7 +70,7 @@ CONSTRAINED_TYPES = ("alamir", "alamir-sparse", "wang")
 CONTROLLER_TYPES = ("relaxed", "unconstrained", *CONSTRAINED_TYPES)
 COMMON_FIELDS = {"type", "name", "N"}
 TYPE_FIELDS = {
-    "relaxed": {"alpha", "reading", "path"},
+    "relaxed": {"alpha", "reading", "path", "on_law_failure"},
     "unconstrained": {"q", "r", "preview"},
 }
 CONSTRAINED_FIELDS = {
@@ -114,6 +116,7 @@ class ControllerSpec:
                 _setting(s, "alpha", self.name),
                 reading_from_spec(s.get("reading", "paper-literal")),
                 path=s.get("path", "dense"),
+                on_law_failure=s.get("on_law_failure", "fallback"),
             )
         else:
             controller = ConstantWeightMPC(

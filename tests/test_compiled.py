@@ -1,19 +1,30 @@
 """The compiled relaxed step against the weights Function and an independent dense eq. 14.
 
 The dense reference is built here from prediction_matrices (H, F1 and f of eq. 13 for
-diagonal weights), sharing no code with the Riccati recursion it checks.
+diagonal weights), sharing no code with the Riccati recursion it checks. The lean
+per-step API (reset / compute / set_last_input, history kept in the C input vector) is
+checked against the per-argument SX Function evaluated directly, with the history kept
+here by hand, and against the slow reference `step`.
 """
 
 from __future__ import annotations
 
 import zlib
 
+import casadi as ca
 import numpy as np
 import pytest
 from reference import random_plant
 from test_formulation import make_plant
 
-from mpcbench.fastpaths.compiled import CompiledPath, CompilerUnavailable, find_compiler
+from mpcbench.fastpaths.compiled import (
+    INPUT_LAYOUT,
+    OUTPUT_LAYOUT,
+    CompiledPath,
+    CompilerUnavailable,
+    find_compiler,
+    relaxed_step_function,
+)
 from mpcbench.formulations.relaxed import READINGS, reading_from_spec, weights_function
 from mpcbench.model import Plant, prediction_matrices
 from plants import get_plant
@@ -187,6 +198,9 @@ def test_non_finite_weights_are_returned(cache_dir) -> None:
     p["u_km1"], p["u_km2"] = p["umax"].copy(), p["umax"].copy()
     u, K_N, q, r = path.step(**p, alpha=alpha)
     assert not (np.all(np.isfinite(q)) and np.all(np.isfinite(r)))
+    path.reset(p["x"], p["umax"], alpha)  # u_km1 = u_km2 = umax: the same u^ on the bound
+    path.compute(*step_data(p))
+    assert not (np.all(np.isfinite(path.q)) and np.all(np.isfinite(path.r)))
 
 
 def test_unwritable_cache_raises_compiler_unavailable(tmp_path) -> None:
@@ -195,3 +209,255 @@ def test_unwritable_cache_raises_compiler_unavailable(tmp_path) -> None:
     plant, N, _ = CASES["tape_transport-N10"]()
     with pytest.raises(CompilerUnavailable, match="cannot build"):
         CompiledPath(plant, N, READINGS["bounded"][0], blocker / "cache")
+
+
+# --- the lean per-step API ---------------------------------------------------------------
+
+LOOP_CASES = [
+    (case, reading)
+    for case in ("tape_transport-N10", "boeing747_lateral-N20", "random-3-2-2-8")
+    for reading in ("bounded", "guarded")
+    if (case, reading) != ("boeing747_lateral-N20", "guarded")  # unclipped: exp overflows
+] + [("boeing747_lateral-N20", "bounded-max-c")]
+
+
+def step_data(p: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
+    """compute()'s arguments from a random_point."""
+    return p["x"], p["w_tilde"], p["ymin"], p["ymax"], p["umin"], p["umax"]
+
+
+class HandLaw:
+    """The law's history kept by hand around the per-argument SX Function (the reference):
+    at rest after reset, then y_prev = C x, u_km1 = u applied, u_km2, u_km3 shifted."""
+
+    def __init__(self, plant: Plant, N: int, reading, x0, u0, alpha: float) -> None:
+        self.plant, self.reading, self.alpha = plant, reading, alpha
+        self.function = relaxed_step_function(plant, N, reading, packed=False)
+        self.y_prev = plant.C @ x0
+        self.u = [np.array(u0, dtype=float)] * 3  # u_km1, u_km2, u_km3
+
+    def step(self, x, w_tilde, ymin, ymax, umin, umax) -> dict[str, np.ndarray]:
+        args = [x, self.y_prev, *self.u, w_tilde.reshape(-1), ymin, ymax, umin, umax]
+        u, K_N, q, r = (np.asarray(v) for v in self.function(*args, self.alpha))
+        u = u.reshape(-1)
+        applied = np.clip(u, umin, umax) if self.reading.saturate_input else u
+        self.y_prev, self.u = self.plant.C @ x, [applied, self.u[0], self.u[1]]
+        return {"u": applied, "u_unsaturated": u, "K_N": K_N, "q": q.reshape(-1), "r": r}
+
+
+def assert_close(actual: np.ndarray, desired: np.ndarray) -> None:
+    desired = np.asarray(desired).reshape(np.shape(actual))
+    scale = max(1.0, float(np.max(np.abs(desired))))
+    np.testing.assert_allclose(actual, desired, rtol=1e-12, atol=1e-12 * scale)
+
+
+@pytest.mark.parametrize(("case", "reading_name"), LOOP_CASES)
+def test_compute_closed_loop_equals_reference(case: str, reading_name: str, cache_dir) -> None:
+    # Tight input bounds so that the saturating readings clip on some steps.
+    plant, N, alpha = CASES[case]()
+    reading = reading_from_spec(reading_name)
+    path = CompiledPath(plant, N, reading, cache_dir)
+    slow = CompiledPath(plant, N, reading, cache_dir)  # the old per-argument step()
+    rng = np.random.default_rng(zlib.crc32(f"loop/{case}/{reading_name}".encode()))
+    p = random_point(rng, plant, N)
+    if reading.saturate_input:
+        p["umin"], p["umax"] = 0.2 * p["umin"], 0.2 * p["umax"]
+    x, u0 = p["x"], np.zeros(plant.nu)
+    path.reset(x, u0, alpha)
+    hand = HandLaw(plant, N, reading, x, u0, alpha)
+    saturated = 0
+    for k in range(8):
+        w_tilde = p["w_tilde"] if k % 2 else p["w_tilde"][::-1].copy()
+        data = (x, w_tilde, p["ymin"], p["ymax"], p["umin"], p["umax"])
+        history = (hand.y_prev, *hand.u)
+        want = hand.step(*data)
+        u = path.compute(*data)
+        assert u is path.u
+        for name in ("u", "u_unsaturated", "K_N", "q", "r"):
+            assert_close(getattr(path, name), want[name])
+        old = slow.step(x, *history, w_tilde, *data[2:], alpha)
+        for got, ref in zip((path.u_unsaturated, path.K_N, path.q, path.r), old, strict=True):
+            assert_close(got, ref)
+        for got, ref in zip(
+            (path.y_prev, path.u_km1, path.u_km2, path.u_km3), (hand.y_prev, *hand.u), strict=True
+        ):
+            assert_close(got, ref)
+        saturated += int(not np.array_equal(path.u, path.u_unsaturated))
+        x = plant.A @ x + plant.B @ u
+    assert np.all(np.isfinite(x))
+    if reading.saturate_input:
+        assert saturated > 0, "the loop never saturated: tighten the bounds"
+    else:
+        assert saturated == 0
+
+
+def test_history_shifts_by_hand(cache_dir) -> None:
+    # Three steps from rest. The history each step reads, derived by hand, is in the
+    # input vector before the step and gives the weights it returns (eqs. 18-21).
+    plant, N, alpha = CASES["tape_transport-N10"]()
+    reading = READINGS["bounded"][0]
+    path = CompiledPath(plant, N, reading, cache_dir)
+    weights = weights_function(plant.nr, plant.nu, reading)
+    rng = np.random.default_rng(11)
+    p0, p1, p2, p3 = (random_point(rng, plant, N) for _ in range(4))
+    bounds = [p0[k] for k in ("ymin", "ymax", "umin", "umax")]
+    C, u0 = plant.C, p0["u_km2"]
+
+    def read_by_next_step(y_prev, u_km1, u_km2, u_km3) -> None:
+        views = (path.y_prev, path.u_km1, path.u_km2, path.u_km3)
+        np.testing.assert_allclose(views[0], y_prev, rtol=1e-14, atol=1e-15)
+        for view, value in zip(views[1:], (u_km1, u_km2, u_km3), strict=True):
+            np.testing.assert_array_equal(view, value)
+
+    def step(p, y_prev, u_km1, u_km2, u_km3) -> np.ndarray:
+        u = path.compute(p["x"], p["w_tilde"], *bounds).copy()
+        args = (C @ p["x"], y_prev, u_km1, u_km2, u_km3, p["w_tilde"][0], *bounds, alpha)
+        q, r = (np.asarray(v).reshape(-1) for v in weights(*args))
+        np.testing.assert_allclose(path.q, q, rtol=1e-12)
+        np.testing.assert_allclose(path.r, r, rtol=1e-12)
+        return u
+
+    path.reset(p0["x"], u0, alpha)
+    assert path.alpha == alpha
+    read_by_next_step(C @ p0["x"], u0, u0, u0)  # at rest
+    u1 = step(p1, C @ p0["x"], u0, u0, u0)
+    read_by_next_step(C @ p1["x"], u1, u0, u0)
+    u2 = step(p2, C @ p1["x"], u1, u0, u0)
+    read_by_next_step(C @ p2["x"], u2, u1, u0)
+    u3 = step(p3, C @ p2["x"], u2, u1, u0)
+    read_by_next_step(C @ p3["x"], u3, u2, u1)
+    assert not np.array_equal(u1, u2) and not np.array_equal(u2, u3)
+
+
+def test_saturation_in_c_matches_np_clip(cache_dir) -> None:
+    plant, N, alpha = CASES["boeing747_lateral-N20"]()
+    path = CompiledPath(plant, N, READINGS["bounded"][0], cache_dir)
+    rng = np.random.default_rng(12)
+    inside = clipped = 0
+    for _ in range(40):
+        p = random_point(rng, plant, N)
+        scale = rng.uniform(0.001, 1.0)  # narrower input bounds: more steps saturate
+        p["umin"], p["umax"] = scale * p["umin"], scale * p["umax"]
+        path.reset(p["x"], p["u_km2"], alpha)
+        path.compute(*step_data(p))
+        want = np.clip(path.u_unsaturated, p["umin"], p["umax"])
+        np.testing.assert_array_equal(path.u, want)
+        hit = path.u_unsaturated != want
+        clipped, inside = clipped + int(hit.sum()), inside + int((~hit).sum())
+    assert clipped > 0 and inside > 0
+    p["x"] = np.full(plant.n, np.nan)  # a NaN input stays NaN, as in np.clip
+    path.compute(*step_data(p))
+    assert np.all(np.isnan(path.u_unsaturated)) and np.all(np.isnan(path.u))
+    # without saturate_input the applied input is the unsaturated one
+    unsaturated = CompiledPath(plant, N, READINGS["guarded"][0], cache_dir)
+    p = random_point(rng, plant, N)
+    p["umin"], p["umax"] = 0.001 * p["umin"], 0.001 * p["umax"]
+    unsaturated.reset(p["x"], p["u_km2"], alpha)
+    unsaturated.compute(*step_data(p))
+    np.testing.assert_array_equal(unsaturated.u, unsaturated.u_unsaturated)
+    assert np.any(unsaturated.u > p["umax"]) or np.any(unsaturated.u < p["umin"])
+
+
+def test_clip_edge_values() -> None:
+    from mpcbench.fastpaths.compiled import _clip
+
+    u, lo, hi = ca.SX.sym("u"), ca.SX.sym("lo"), ca.SX.sym("hi")
+    clip = ca.Function("clip", [u, lo, hi], [_clip(u, lo, hi)])
+    inf, nan = np.inf, np.nan
+    cases = [(0.5, 0, 1), (-2, -1, 1), (3, -1, 1), (-1, -1, 1), (1, -1, 1), (nan, -1, 1)]
+    cases += [(inf, -1, 1), (-inf, -1, 1), (0.5, 1, 0), (2, -inf, inf), (-0.0, -1, 1)]
+    for case in cases:
+        np.testing.assert_array_equal(float(clip(*case)), np.clip(*case))
+
+
+def test_set_last_input_changes_the_next_history(cache_dir) -> None:
+    plant, N, alpha = CASES["boeing747_lateral-N20"]()
+    reading = READINGS["bounded"][0]
+    path = CompiledPath(plant, N, reading, cache_dir)
+    rng = np.random.default_rng(13)
+    p1, p2, p3 = (random_point(rng, plant, N) for _ in range(3))
+    u0 = p1["u_km2"]
+    path.reset(p1["x"], u0, alpha)
+    hand = HandLaw(plant, N, reading, p1["x"], u0, alpha)
+    computed = path.compute(*step_data(p1)).copy()
+    hand.step(*step_data(p1))
+    fallback = 0.5 * (p1["umin"] + p1["umax"])  # the caller applies another input
+    path.set_last_input(fallback)
+    hand.u[0] = fallback
+    np.testing.assert_array_equal(path.u_km1, fallback)
+    np.testing.assert_array_equal(path.u, computed)  # the step's results are unchanged
+    np.testing.assert_array_equal(path.u_km2, u0)
+    want = hand.step(*step_data(p2))
+    path.compute(*step_data(p2))
+    for name in ("u", "u_unsaturated", "K_N", "q", "r"):
+        assert_close(getattr(path, name), want[name])
+    np.testing.assert_array_equal(path.u_km2, fallback)
+    want = hand.step(*step_data(p3))
+    path.compute(*step_data(p3))
+    np.testing.assert_array_equal(path.u_km3, fallback)
+    assert_close(path.q, want["q"])
+
+
+def test_lean_views_layout_and_read_only(cache_dir) -> None:
+    plant, N, alpha = CASES["boeing747_lateral-N20"]()
+    path = CompiledPath(plant, N, READINGS["bounded"][0], cache_dir)
+    assert list(path.input_slices) == list(INPUT_LAYOUT)
+    assert list(path.output_slices) == list(OUTPUT_LAYOUT)
+    assert path.input_vector.size == path.function.nnz_in(0)
+    assert path.output_vector.size == path.function.nnz_out(0)
+    rng = np.random.default_rng(14)
+    p, other = random_point(rng, plant, N), random_point(rng, plant, N)
+    path.reset(p["x"], p["u_km2"], alpha)
+    u = path.compute(p["x"], p["w_tilde"].reshape(-1), *step_data(p)[2:])  # stacked w~
+    views = {name: getattr(path, name) for name in ("u", "K_N", "q", "r", "u_unsaturated")}
+    copies = {name: view.copy() for name, view in views.items()}
+    for name in ("y_prev", "u_km1", "u_km2", "u_km3", "input_vector", "output_vector"):
+        views[name] = getattr(path, name)
+    for view in views.values():
+        assert not view.flags.writeable
+    assert u is path.u and path.K_N.shape == (plant.nu, plant.n)
+    s_in, s_out = path.input_slices, path.output_slices
+    data = np.concatenate(
+        [p[k].reshape(-1) for k in ("x", "w_tilde", "ymin", "ymax", "umin", "umax")]
+    )
+    np.testing.assert_array_equal(path.input_vector[: s_in["umax"].stop], data)
+    K_block = path.output_vector[s_out["K_N"]]
+    np.testing.assert_array_equal(path.K_N, K_block.reshape(plant.n, plant.nu).T)
+    # the packed SX Function on the input vector as it was (history at rest, since
+    # shifted by compute) reproduces the output vector
+    z = path.input_vector.copy()
+    rest = (plant.C @ p["x"], p["u_km2"], p["u_km2"], p["u_km2"])
+    z[s_in["y_prev"].start : s_in["u_km3"].stop] = np.concatenate(rest)
+    assert_close(path.output_vector, np.asarray(path.function(z)).reshape(-1))
+    path.compute(*step_data(other))
+    assert not np.array_equal(views["u"], copies["u"])  # the views follow the buffer
+    assert not np.array_equal(views["K_N"], copies["K_N"])
+
+
+def test_stage_calls_are_the_inlined_maths(cache_dir) -> None:
+    # SX VM, every case: bit-identical packed outputs with and without the stage calls.
+    for case, make in CASES.items():
+        plant, N, alpha = make()
+        reading = READINGS["bounded"][0]
+        called = relaxed_step_function(plant, N, reading)
+        inlined = relaxed_step_function(plant, N, reading, stage_calls=False)
+        assert called.n_instructions() < inlined.n_instructions()
+        rng = np.random.default_rng(zlib.crc32(f"stages/{case}".encode()))
+        for _ in range(3):
+            p = random_point(rng, plant, N)
+            z = np.concatenate([*(np.reshape(p[k], -1) for k in INPUT_LAYOUT[:-1]), [alpha]])
+            np.testing.assert_array_equal(np.asarray(called(z)), np.asarray(inlined(z)))
+    # compiled (no FMA contraction, no reassociation), over a short closed loop: the
+    # same output vectors
+    plant, N, alpha = CASES["tape_transport-N10"]()
+    reading = READINGS["bounded"][0]
+    paths = [CompiledPath(plant, N, reading, cache_dir, stage_calls=s) for s in (True, False)]
+    assert paths[0].source_chars < paths[1].source_chars
+    p = random_point(np.random.default_rng(15), plant, N)
+    x = p["x"]
+    for path in paths:
+        path.reset(x, p["u_km2"], alpha)
+    for _ in range(5):
+        u = [path.compute(x, *step_data(p)[1:]).copy() for path in paths]
+        np.testing.assert_array_equal(paths[0].output_vector, paths[1].output_vector)
+        x = plant.A @ x + plant.B @ u[0]

@@ -159,7 +159,9 @@ def test_infeasible_steps_apply_the_fallback_and_the_run_goes_on(solver: str) ->
     scenario = _infeasible_scenario(plant)
     traj = _run(plant, scenario, "alamir", 10, [10.0, 100.0], solver)
     row = run_metrics(traj)
-    assert row["status"] == "ok" and row["steps"] == scenario.steps
+    # Every step is done, and the unreachable speed bound is reported as broken.
+    assert row["status"] == "violated" and row["steps"] == scenario.steps
+    assert row["complete"] and row["viol_steps_y"] > 0 and row["viol_steps_u"] == 0
     assert row["failed_steps"] > 0
     failed = [k for k, s in enumerate(traj.status) if s == "failed"]
     assert failed[0] == 10  # the first step under the new bound
@@ -184,7 +186,9 @@ def test_soft_outputs_equal_hard_ones_when_feasible(quadprog_runs) -> None:
     assert np.max(np.abs(soft.u - quadprog_runs["tape", "alamir"].u)) <= 1e-6
 
 
-def test_non_finite_data_are_not_sent_to_the_solver() -> None:
+def test_non_finite_data_are_never_applied() -> None:
+    # The data check runs after the timed window: whatever the solver made of NaN data,
+    # the step is 'failed' and the fallback input is applied.
     plant = get_plant("tape_transport")
     backend = solvers.make_backend("hildreth")
     controller = ConstrainedMPC(plant, _formulation("alamir", plant, 10, [10.0, 100.0]), backend)
@@ -193,7 +197,6 @@ def test_non_finite_data_are_not_sent_to_the_solver() -> None:
     w = np.full((10, 2), np.nan)
     result = controller.step(np.zeros(3), w, bounds)
     assert result.status == "failed" and "non-finite" in result.message
-    assert result.diagnostics == {}  # no solve was made
     assert np.array_equal(result.u, np.zeros(2))  # no plan yet: the previous input is held
 
 

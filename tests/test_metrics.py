@@ -8,9 +8,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from mpcbench.metrics import VIOLATION_TOL, Step, reference_steps, run_metrics, timing_stats
+from mpcbench.metrics import Step, reference_steps, run_metrics, timing_stats
 from mpcbench.model import Plant
 from mpcbench.simulate import Trajectory
+from mpcbench.tolerance import VIOLATION_RTOL
 
 TS = 0.1
 
@@ -22,10 +23,13 @@ ROW_KEYS_1X1 = [
     "status",
     "steps",
     "steps_requested",
+    "complete",
+    "stop_step",
     "diverged_step",
     "ill_conditioned_steps",
     "failed_steps",
     "inaccurate_steps",
+    "law_failed_steps",
     "iae_y1",
     "ise_y1",
     "overshoot_pct_y1",
@@ -36,6 +40,10 @@ ROW_KEYS_1X1 = [
     "int_viol_u",
     "viol_steps_y",
     "viol_steps_u",
+    "plan_breaks_y_steps",
+    "plan_breaks_u_steps",
+    "active_y_steps",
+    "active_u_steps",
     "sn_min",
     "sn_max",
     "step_us_median",
@@ -50,10 +58,12 @@ ROW_KEYS_1X1 = [
     "step_us_median_max",
     "solve_us_median",
     "solve_us_p95",
-    "iterations_max",
-    "primal_residual_max",
     "update_us_median",
     "wrapper_us_median",
+    "verify_us_median",
+    "verify_us_p95",
+    "iterations_max",
+    "primal_residual_max",
     "q1_min",
     "q1_max",
     "r1_min",
@@ -99,7 +109,7 @@ def make_traj(
     total_s: float = 1.0,
     steps_requested: int | None = None,
     run_status: str = "ok",
-    diverged_step: int | None = None,
+    stop_step: int | None = None,
 ) -> Trajectory:
     """Trajectory from hand-made per-step arrays (1-D arrays mean one signal)."""
     y = _columns(y)
@@ -124,12 +134,13 @@ def make_traj(
         umax=np.broadcast_to(umax, (K, nu)).astype(float),
         sn=np.full(K, 0.5) if sn is None else np.asarray(sn, dtype=float),
         step_ns=np.full(K, 1000, dtype=np.int64) if step_ns is None else np.asarray(step_ns),
+        verify_ns=np.full(K, 500, dtype=np.int64),
         status=["ok"] * K,
         q=None,
         r=None,
         total_s=total_s,
         run_status=run_status,
-        diverged_step=diverged_step,
+        stop_step=stop_step,
     )
 
 
@@ -244,14 +255,14 @@ def test_steps_of_two_outputs_are_separate() -> None:
 def test_violations() -> None:
     # Hand derivation: ymax = 1, y = 1.3 on two rows -> max 0.3, int = 2 * 0.3 * Ts, 2 steps.
     # umin = -1, u = -1.2 on three rows -> max 0.2, int = 3 * 0.2 * Ts, 3 steps.
-    # A 1e-10 overrun (< VIOLATION_TOL) counts in max/int but not in viol_steps.
+    # A 1e-10 overrun (below the tolerance) counts in max/int but not in viol_steps.
     K = 10
     y = np.zeros(K)
     y[3:5] = 1.3
     u = np.zeros(K)
     u[6:9] = -1.2
     u[9] = 1.0 + 1e-10
-    assert VIOLATION_TOL > 1e-10
+    assert VIOLATION_RTOL * 2 > 1e-10
     row = run_metrics(make_traj(y, np.zeros(K), u=u, ymin=-1, ymax=1, umin=-1, umax=1))
     assert row["max_viol_y"] == pytest.approx(0.3)
     assert row["int_viol_y"] == pytest.approx(0.6 * TS)
@@ -292,21 +303,36 @@ def test_timing() -> None:
     assert row["compute_pct"] == pytest.approx(10.0)
 
 
+def test_violation_tolerance_at_the_edge() -> None:
+    # Hand derivation: the tolerance is VIOLATION_RTOL * (1 + |bound|). For ymax = 3 that
+    # is 4e-6: an overrun of 3.9e-6 is not a violation step, 4.1e-6 is; for ymin = 0 it
+    # is 1e-6, so the same 2e-6 undershoot counts there and not above a bound of 3.
+    assert VIOLATION_RTOL == 1e-6
+    y = np.array([3.0 + 3.9e-6, 3.0 + 4.1e-6, -2e-6, 3.0 + 2e-6, 1.0])
+    row = run_metrics(make_traj(y, np.ones(5), ymin=0.0, ymax=3.0))
+    assert row["viol_steps_y"] == 2  # rows 1 and 2
+    assert row["max_viol_y"] == pytest.approx(4.1e-6)
+    # Solver-tolerance noise such as 2e-9 past a bound is never a violation step.
+    quiet = run_metrics(make_traj(np.full(5, 0.3 + 2e-9), np.ones(5), ymin=0.0, ymax=0.3))
+    assert quiet["viol_steps_y"] == 0 and quiet["max_viol_y"] == pytest.approx(2e-9)
+
+
 def test_empty_trajectory_full_row() -> None:
-    # Convention (run_metrics docstring): diverged at step 0 -> tracking/timing NaN,
+    # Convention (run_metrics docstring): stopped at step 0 -> tracking/timing NaN,
     # violations 0, steps 0; keys are the CSV contract for nr = nu = 1.
     traj = make_traj(
-        np.zeros((0, 1)),
-        np.zeros((0, 1)),
-        u=np.zeros((0, 1)),
+        np.zeros((1, 1)),
+        np.zeros((1, 1)),
+        u=np.full((1, 1), np.nan),
+        sn=np.full(1, np.nan),
         total_s=0.01,
         steps_requested=50,
         run_status="diverged",
-        diverged_step=0,
+        stop_step=0,
     )
     row = run_metrics(traj)
     assert list(row) == ROW_KEYS_1X1
-    assert row["status"] == "diverged"
+    assert row["status"] == "diverged" and row["complete"] is False
     assert (row["steps"], row["steps_requested"], row["diverged_step"]) == (0, 50, 0)
     for key in ("iae_y1", "ise_y1", "overshoot_pct_y1", "settling_s_y1", "sn_min", "sn_max"):
         assert math.isnan(row[key]), key
@@ -322,8 +348,8 @@ def test_row_keys_and_identity_fields() -> None:
     # Contract: per-output keys grouped (iae, ise per output, then overshoot, settling).
     row = run_metrics(make_traj(np.zeros((3, 2)), np.zeros((3, 2))))
     keys = list(row)
-    assert keys[:11] == ROW_KEYS_1X1[:11]
-    assert keys[11:19] == [
+    assert keys[:14] == ROW_KEYS_1X1[:14]
+    assert keys[14:22] == [
         "iae_y1",
         "ise_y1",
         "iae_y2",
@@ -335,7 +361,7 @@ def test_row_keys_and_identity_fields() -> None:
     ]
     weights = [k for k in keys if k[0] in "qr" and k.endswith(("_min", "_max"))]
     assert weights[:4] == ["q1_min", "q1_max", "q2_min", "q2_max"]
-    assert keys[19 : -len(weights)] == ROW_KEYS_1X1[15:-4]
+    assert keys[22 : -len(weights)] == ROW_KEYS_1X1[18:-4]
     identity = (row["plant"], row["scenario"], row["controller"], row["solver"])
     assert identity == ("p", "s", "c", "sv")
     assert row["status"] == "ok" and row["diverged_step"] is None

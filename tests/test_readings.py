@@ -81,7 +81,16 @@ def test_on_an_input_bound() -> None:
 def jet_readings(tmp_path_factory: pytest.TempPathFactory) -> Path:
     study = load_study(STUDIES / "readings_jet.toml")
     keep = {"paper-literal", "literal-saturated", "bounded", "alamir"}
-    study = replace(study, controllers=tuple(c for c in study.controllers if c.name in keep))
+    # literal-saturated's weights overflow on the 747; with the 'stop' policy (the
+    # default holds the last input and goes on) its run ends there: incomplete.
+    controllers = tuple(
+        replace(c, settings={**c.settings, "on_law_failure": "stop"})
+        if c.name == "literal-saturated"
+        else c
+        for c in study.controllers
+        if c.name in keep
+    )
+    study = replace(study, controllers=controllers)
     out = tmp_path_factory.mktemp("readings") / "readings_jet"
     return write_results(study, run_study(study, log=False), out)
 
@@ -89,13 +98,20 @@ def jet_readings(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_the_table_reports_each_run_as_its_metrics_say(jet_readings: Path) -> None:
     metrics = pd.read_csv(jet_readings / "metrics.csv").set_index("controller")
     summary = (jet_readings / "summary.md").read_text()
+    # The 747 literal reading leaves its bounds far behind: 'violated', never 'ok'.
+    assert metrics.loc["paper-literal", "status"] == "violated"
+    assert metrics.loc["literal-saturated", "status"] == "law-failed"
     for name in ("paper-literal", "literal-saturated", "bounded"):
         row = metrics.loc[name]
         line = next(x for x in summary.splitlines() if x.startswith(f"| {name} | "))
-        if row["status"] == "diverged":
-            assert f"diverged at step {int(row['diverged_step'])}" in line
+        if not pd.isna(row["stop_step"]):
+            assert f"law-failed at step {int(row['stop_step'])}" in line
+        elif row["status"] == "law-failed":
+            assert line.startswith(
+                f"| {name} | law-failed ({int(row['law_failed_steps'])} steps) |"
+            )
         else:
-            assert line.startswith(f"| {name} | bounded |")
+            assert line.startswith(f"| {name} | {row['status']} |")
     assert "Criteria:" in summary and "Tracking versus constrained MPC" in summary
 
 
@@ -126,16 +142,16 @@ def test_logged_weights_lie_inside_the_reported_ranges_and_recompute(jet_reading
     np.testing.assert_allclose(r.full().ravel(), frame.loc[k, ["r1", "r2"]], rtol=1e-8)
 
 
-def test_diverged_readings_show_no_iae_ratio(jet_readings: Path) -> None:
+def test_incomplete_readings_show_no_iae_ratio(jet_readings: Path) -> None:
     metrics = pd.read_csv(jet_readings / "metrics.csv").set_index("controller")
     summary = (jet_readings / "summary.md").read_text()
     versus = summary.split("Tracking versus constrained MPC")[1]
-    assert (metrics["status"] == "diverged").any(), "literal-saturated diverged on the 747"
+    assert not metrics.loc["literal-saturated", "complete"], "the stop policy ends the run"
     for name, row in metrics.iterrows():
-        if row["status"] == "diverged":
+        if not row["complete"]:
             line = next(x for x in versus.splitlines() if x.startswith(f"| {name} | "))
-            step = int(row["diverged_step"])
-            assert line.count(f"diverged at step {step} |") == 2  # one per output, no ratio
+            step = int(row["stop_step"])
+            assert line.count(f"{row['status']} at step {step} |") == 2  # one per output
 
 
 def test_max_c_rule_for_two_inputs() -> None:

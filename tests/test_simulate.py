@@ -62,28 +62,52 @@ def one_state_plant():
     return make_plant(np.array([[0.9]]), np.array([[0.1]]), np.array([[1.0]]))
 
 
-def test_overflowing_weights_stop_the_run_cleanly() -> None:
-    # The reference needs u = 1 in steady state but u <= 0.5: clipped twice at umax, the
-    # literal distance of u^ = 2 umax - umax to umax is 0 -> c = inf -> 'diverged'.
-    plant = one_state_plant()
-    scenario = Scenario.from_changes(
+def _unreachable_scenario(plant):
+    return Scenario.from_changes(
         "unreachable",
         plant,
         3.0,
         [(0.0, [1.0])],
         [(0.0, {"ymin": [-2.0], "ymax": [2.0], "umin": [-0.5], "umax": [0.5]})],
     )
+
+
+def test_overflowing_weights_fall_back_by_default() -> None:
+    # The reference needs u = 1 in steady state but u <= 0.5: clipped twice at umax, the
+    # literal distance of u^ = 2 umax - umax to umax is 0 -> c = inf -> 'law-failed'.
+    # Default policy: the previous input, clipped to the bounds, and the run goes on.
+    plant = one_state_plant()
+    scenario = _unreachable_scenario(plant)
     reading = replace(PAPER_LITERAL, q_form="exp-times-c", saturate_input=True)
     traj = simulate(plant, scenario, RelaxedMPC(plant, 5, 1.0, reading))
-    assert traj.run_status == "diverged"
-    assert traj.diverged_step is not None and traj.steps == traj.diverged_step < scenario.steps
+    assert traj.run_status == "law-failed" and traj.complete
+    failed = [k for k, s in enumerate(traj.status) if s == "law-failed"]
+    assert failed and traj.steps == scenario.steps
+    k = failed[0]
+    np.testing.assert_array_equal(traj.u[k], np.clip(traj.u[k - 1], -0.5, 0.5))
     row = run_metrics(traj)
-    assert row["status"] == "diverged" and row["diverged_step"] == traj.diverged_step
-    # Solver columns are NaN by definition for a law without a QP solver.
-    solver_only = {"solve_us_median", "solve_us_p95", "iterations_max", "primal_residual_max"}
-    solver_only |= {"update_us_median", "wrapper_us_median"}
-    numeric = [v for k, v in row.items() if isinstance(v, float) and k not in solver_only]
-    assert not any(np.isnan(v) for v in numeric)  # no NaN; settling may be inf (not settled)
+    assert row["status"] == "law-failed" and row["law_failed_steps"] == len(failed)
+    assert row["complete"] and row["stop_step"] is None
+
+
+def test_overflowing_weights_stop_the_run_under_the_stop_policy() -> None:
+    plant = one_state_plant()
+    scenario = _unreachable_scenario(plant)
+    reading = replace(PAPER_LITERAL, q_form="exp-times-c", saturate_input=True)
+    traj = simulate(plant, scenario, RelaxedMPC(plant, 5, 1.0, reading, on_law_failure="stop"))
+    assert traj.run_status == "law-failed" and not traj.complete
+    k = traj.stop_step
+    assert k is not None and traj.steps == k < scenario.steps
+    # The stopping step is logged: its state, no input.
+    assert len(traj.t) == k + 1 and np.isnan(traj.u[k]).all() and np.isfinite(traj.x[k]).all()
+    row = run_metrics(traj)
+    assert row["status"] == "law-failed" and row["stop_step"] == k and not row["complete"]
+    assert (row["steps"], row["steps_requested"]) == (k, scenario.steps)
+    # Columns that do not apply to this law are NaN by definition; the rest are numbers.
+    not_applicable = {"iterations_max", "primal_residual_max", "update_us_median"}
+    not_applicable |= {"active_y_steps", "active_u_steps", "diverged_step"}
+    numeric = [v for key, v in row.items() if isinstance(v, float) and key not in not_applicable]
+    assert not any(np.isnan(v) for v in numeric)  # settling may be inf (not settled)
 
 
 def test_preview_sees_the_next_reference_step() -> None:

@@ -103,7 +103,7 @@ def test_repeat_pools_the_runs_and_reports_the_spread(repeated: Path) -> None:
     manifest = json.loads((repeated / "manifest.json").read_text())
     assert manifest["timing"]["repeat"] == 3 and manifest["timing"]["warmup_steps"] == 2
     summary = (repeated / "summary.md").read_text()
-    assert "(3 runs)" in summary and "step p99 us" in summary
+    assert "(3 runs)" in summary and "window p99 us" in summary
 
 
 @pytest.mark.parametrize("flag", ["--repeat", "--warmup"])

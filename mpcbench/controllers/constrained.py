@@ -1,8 +1,10 @@
 """Constrained MPC: a QP formulation (CasADi) solved each step by one backend.
 
-Every answer is checked against the QP data (solvers.base.check_solution), not only
-the solver's flag. A step whose answer fails the check, or whose data are not
-finite, applies the documented fallback and the run goes on:
+The timed window (`compute`) is the QP data update, the backend's solve and the input
+extraction. After the clock (`finish`), every answer is checked against the QP data
+(solvers.base.check_solution), not only the solver's flag, and so are the data
+(solvers.base.check_step_data). A step whose answer fails the check, or whose data are
+not finite, applies the documented fallback and the run goes on:
 
 - fallback "shifted-plan" (default): the move the last accepted plan scheduled for
   this instant (u(k) = plan[j] j steps after it was made), or the previous input once
@@ -18,16 +20,17 @@ import time
 
 import numpy as np
 
-from mpcbench.controllers.base import Bounds, StepResult
+from mpcbench.activity import QPActivity
+from mpcbench.controllers.base import Bounds, StepResult, TwoPhaseStep
 from mpcbench.formulations.qp import QPFormulation
 from mpcbench.model import InputError, Plant
-from mpcbench.solvers.base import Backend, QPStep, check_solution, check_step_data
+from mpcbench.solvers.base import Backend, QPStep, Solution, check_solution, check_step_data
 
 FALLBACKS = ("shifted-plan", "hold")
 ON_INACCURATE = ("fallback", "apply")
 
 
-class ConstrainedMPC:
+class ConstrainedMPC(TwoPhaseStep):
     def __init__(
         self,
         plant: Plant,
@@ -53,6 +56,7 @@ class ConstrainedMPC:
         self.fallback = fallback
         self.on_inaccurate = on_inaccurate
         self._step_data = formulation.step_data()
+        self._activity_check = QPActivity(plant, formulation)
         if formulation.stages is not None and hasattr(backend, "use_stages"):
             backend.use_stages(formulation.stages)
         self.setup_s = float("nan")
@@ -60,6 +64,8 @@ class ConstrainedMPC:
         self._u_prev = np.zeros(plant.nu)
         self._plan: np.ndarray | None = None
         self._plan_age = 0
+        self._u_before = self._u_prev
+        self._pending: tuple[QPStep, Solution | None] | None = None
 
     def reset(
         self,
@@ -95,55 +101,82 @@ class ConstrainedMPC:
             bounds.umax,
         )
 
-    def step(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> StepResult:
+    def compute(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> np.ndarray:
+        """QP data, solve, first planned move: the timed window."""
         data = self._data(x, w_tilde, bounds)
-        problem = check_step_data(self.formulation.shape, data)
-        diagnostics: dict[str, float] = {}
-        if problem:
-            u, status, message = self._fallback_input(bounds), "failed", problem
-        else:
-            solution = self.backend.solve(data)
-            check = check_solution(self.formulation.shape, data, solution)
-            diagnostics = {
-                "iterations": float(solution.iterations),
-                "primal_residual": check.primal,
-                "dual_residual": check.dual,
-                "complementarity": check.complementarity,
-                "objective": check.objective,
-                "update_us": solution.update_s * 1e6,
-                "solve_us": solution.solve_s * 1e6,
-            }
-            usable = np.all(np.isfinite(solution.x))
-            if check.ok or (self.on_inaccurate == "apply" and usable):
-                u = self.formulation.planned_input(solution.x, 0, self._u_prev)
-                self._plan, self._plan_age = solution.x.copy(), 0
-                status = "ok" if check.ok else "inaccurate"
-                message = "" if check.ok else f"{solution.status}; residual check failed"
-            else:
-                u, status = self._fallback_input(bounds), "failed"
-                message = (
-                    f"{solution.status}; primal {check.primal:.2e}, dual {check.dual:.2e}, "
-                    f"complementarity {check.complementarity:.2e}"
-                )
+        solution = self.backend.solve(data)
+        u = self.formulation.planned_input(solution.x, 0, self._u_prev)
+        self._pending = (data, solution)
+        self._u_before = self._u_prev
         self._x_prev = x.copy()
         self._u_prev = u
+        return u
+
+    def finish(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> StepResult:
+        """Check the data and the answer of the step just computed; apply the fallback
+        (and correct the history) when the answer is rejected."""
+        assert self._pending is not None, "compute() first"
+        data, solution = self._pending
+        self._pending = None
+        problem = check_step_data(self.formulation.shape, data)
+        check = check_solution(self.formulation.shape, data, solution)
+        diagnostics = {
+            "iterations": float(solution.iterations),
+            "primal_residual": check.primal,
+            "dual_residual": check.dual,
+            "complementarity": check.complementarity,
+            "objective": check.objective,
+            "update_us": solution.update_s * 1e6,
+            "solve_us": solution.solve_s * 1e6,
+            **self._activity(x, data, solution, bounds),
+        }
+        usable = bool(np.all(np.isfinite(solution.x)))
+        if problem:
+            status, message = "failed", problem
+        elif check.ok or (self.on_inaccurate == "apply" and usable):
+            self._plan, self._plan_age = solution.x.copy(), 0
+            status = "ok" if check.ok else "inaccurate"
+            message = "" if check.ok else f"{solution.status}; residual check failed"
+        else:
+            status = "failed"
+            message = (
+                f"{solution.status}; primal {check.primal:.2e}, dual {check.dual:.2e}, "
+                f"complementarity {check.complementarity:.2e}"
+            )
+        if status == "failed":
+            self._u_prev = self._fallback_input(bounds)
         return StepResult(
-            u,
+            self._u_prev,
             status,
             message=message,
             closed_loop=self.formulation.closed_loop,
             diagnostics=diagnostics,
         )
 
+    def _activity(
+        self, x: np.ndarray, data: QPStep, solution: Solution, bounds: Bounds
+    ) -> dict[str, float]:
+        """Per-step flags (1.0 / 0.0): an output or input constraint active in the solver's
+        answer (from its duals), and whether the unconstrained plan of the same cost
+        would break an output or input bound over the horizon (mpcbench.activity)."""
+        active_y, active_u = self._activity_check.active(data, solution)
+        plan_y, plan_u = self._activity_check.plan_crossings(x, data, self._u_before, bounds)
+        return {
+            "active_y": float(active_y),
+            "active_u": float(active_u),
+            "plan_breaks_y": float(plan_y),
+            "plan_breaks_u": float(plan_u),
+        }
+
     def _fallback_input(self, bounds: Bounds) -> np.ndarray:
         self._plan_age += 1
-        u = self._u_prev
+        u = self._u_before
         if (
             self.fallback == "shifted-plan"
             and self._plan is not None
             and self._plan_age < len(self.formulation.input_offsets)
         ):
-            u = self.formulation.planned_input(self._plan, self._plan_age, self._u_prev)
+            u = self.formulation.planned_input(self._plan, self._plan_age, self._u_before)
         return np.clip(u, bounds.umin, bounds.umax)
 
     def parameters(self) -> dict[str, object]:

@@ -1,22 +1,31 @@
-"""The relaxed law's step compiled to C: weights (eqs. 18-21) and the minimiser in one call.
+"""The relaxed law's step compiled to C: weights (eqs. 18-21), minimiser and saturation.
 
-`relaxed_step_function` builds one CasADi SX Function
+`relaxed_step_function` builds one CasADi SX Function of one packed input vector and one
+packed output vector,
 
-    relaxed_step(x, y_prev, u_km1, u_km2, u_km3, w_tilde, ymin, ymax, umin, umax, alpha)
-        -> (u, K_N, q, r)
+    relaxed_step(z) -> out
+    z   = [x | w_tilde | ymin | ymax | umin | umax | y_prev | u_km1 | u_km2 | u_km3 | alpha]
+    out = [u | K_N | q | r | y | u | u_km1 | u_km2 | u_unsaturated]
+              (next history: y(k) = C x, then the inputs shifted by one)
 
-that evaluates the weights with `weights_function` (inlined, y = C x) and then minimises
+(INPUT_LAYOUT, OUTPUT_LAYOUT; w_tilde = w(k+1..k+N) stacked row by row, K_N column-major).
+It evaluates the weights with `weights_function` (inlined, y = C x) and then minimises
 the paper's cost J (no 1/2 factor) with those diagonal weights by a backward Riccati
 recursion on the augmented state xi = [x; u_prev]: the instruction count, the generated
-C and the step time grow linearly in N, where the dense eq. 14 grows as N^3. u = u(k) is
-the unsaturated first move and K_N = Pi_1 H^-1 F1 (eq. 23; u(k) = -K_N x(k) + terms in
-w~ and u(k-1)), the convention of `RelaxedMPC` and tests/reference.py.
+C and the step time grow linearly in N, where the dense eq. 14 grows as N^3.
+u_unsaturated = u(k) is the first move and K_N = Pi_1 H^-1 F1 (eq. 23; u(k) = -K_N x(k)
++ terms in w~ and u(k-1)), the convention of `RelaxedMPC` and tests/reference.py; u is
+the applied input, u_unsaturated clipped to [umin, umax] when reading.saturate_input
+(np.clip semantics, NaN propagates). `packed=False` gives the same maths with the
+per-argument layout (INPUT_NAMES -> OUTPUT_NAMES, u unsaturated), the reference.
 
 `CompiledPath` generates C from it, compiles a shared library with the system C compiler
 once per (plant, N, reading, CasADi version, source, flags), caches it on disk, loads it
-with `casadi.external` and calls it through a bound `Function.buffer()`. Without a
-working compiler it raises `CompilerUnavailable`; the caller falls back to numpy.
-Saturation (reading.saturate_input) and the non-finite-weight check are the caller's.
+with `casadi.external` and binds the two vectors once with `Function.buffer()`. The
+law's history lives in the input vector, where the C code reads it: `compute` writes the
+step's data with one concatenate, calls the C code and moves the next-history block into
+place with one slice copy. Without a working compiler it raises `CompilerUnavailable`;
+the caller falls back to numpy. The non-finite-weight check is the caller's.
 """
 
 from __future__ import annotations
@@ -24,11 +33,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import platform
 import shlex
 import shutil
 import subprocess
 import tempfile
 import time
+from functools import cache
 from pathlib import Path
 
 import casadi as ca
@@ -38,6 +49,35 @@ from mpcbench.formulations.relaxed import Reading, weights_function
 from mpcbench.model import InputError, Plant
 
 FUNCTION_NAME = "relaxed_step"
+_concatenate = np.concatenate  # one global lookup in compute(), not two
+INPUT_LAYOUT = (
+    "x",
+    "w_tilde",
+    "ymin",
+    "ymax",
+    "umin",
+    "umax",
+    "y_prev",
+    "u_km1",
+    "u_km2",
+    "u_km3",
+    "alpha",
+)
+"""Blocks of the packed input vector, in order: the step's data (x .. umax, written by
+one concatenate per step), the law's history (y_prev .. u_km3) and alpha."""
+OUTPUT_LAYOUT = (
+    "u",
+    "K_N",
+    "q",
+    "r",
+    "next_y_prev",
+    "next_u_km1",
+    "next_u_km2",
+    "next_u_km3",
+    "u_unsaturated",
+)
+"""Blocks of the packed output vector: the applied input, the gain (nu x n, column-major),
+the weights, the next history [C x; u; u_km1; u_km2] and the unsaturated first move."""
 INPUT_NAMES = [
     "x",
     "y_prev",
@@ -52,9 +92,15 @@ INPUT_NAMES = [
     "alpha",
 ]
 OUTPUT_NAMES = ["u", "K_N", "q", "r"]
-DEFAULT_FLAGS = ("-O2",)
+"""Arguments and results of the per-argument reference layout (packed=False)."""
+DEFAULT_FLAGS = ("-O2", "-ffp-contract=off", "-fno-math-errno", "-fno-semantic-interposition")
 """Optimisation flags; `-shared -fPIC -lm` are always added. No -ffast-math: the
-weights' fmin/fmax and NaN/inf must keep IEEE semantics."""
+weights' fmin/fmax and NaN/inf must keep IEEE semantics; -ffp-contract=off keeps a * b + c
+two roundings where the target has FMA, as in CasADi's own evaluation. -fno-math-errno
+only drops the errno side path of sqrt (inlined as one instruction);
+-fno-semantic-interposition lets the compiler inline CasADi's exported helpers
+(casadi_sq, ...) instead of calling them through the PLT. None changes an arithmetic
+result. See `default_flags`."""
 
 
 class CompilerUnavailable(RuntimeError):
@@ -65,6 +111,32 @@ def default_cache_dir() -> Path:
     """$MPCBENCH_CACHE/compiled when set, else ~/.cache/mpcbench/compiled."""
     root = os.environ.get("MPCBENCH_CACHE")
     return Path(root) / "compiled" if root else Path.home() / ".cache" / "mpcbench" / "compiled"
+
+
+@cache
+def default_flags() -> tuple[str, ...]:
+    """DEFAULT_FLAGS, plus -mavx on an x86-64 Linux host whose CPU has AVX.
+
+    The VEX encoding drops the register copies of two-operand SSE2: fewer instructions,
+    and the step's time follows its machine code more than its flop count (~5 % for the
+    747 at N = 20 with the stage calls, ~20 % for the fully inlined step). -mavx enables
+    no FMA: the same IEEE operations in the same order as the SSE2 build. The flags are
+    in the cache key, so a host without AVX builds and loads its own library.
+    """
+    if platform.machine().lower() in ("x86_64", "amd64") and _cpu_has("avx"):
+        return (*DEFAULT_FLAGS, "-mavx")
+    return DEFAULT_FLAGS
+
+
+def _cpu_has(flag: str) -> bool:
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith("flags"):
+                    return flag in line.split(":", 1)[1].split()
+    except OSError:
+        pass
+    return False
 
 
 def find_compiler() -> list[str]:
@@ -85,6 +157,25 @@ def find_compiler() -> list[str]:
             "compiled fast path: no C compiler found (set CC, or install gcc)"
         )
     return [path]
+
+
+def block_sizes(plant: Plant, N: int) -> tuple[dict[str, int], dict[str, int]]:
+    """Sizes of the blocks of the packed input and output vectors, in layout order."""
+    n, nu, nr = plant.n, plant.nu, plant.nr
+    size = {"x": n, "w_tilde": N * nr, "ymin": nr, "ymax": nr, "umin": nu, "umax": nu}
+    size |= {"y_prev": nr, "u_km1": nu, "u_km2": nu, "u_km3": nu, "alpha": 1}
+    size |= {"u": nu, "K_N": nu * n, "q": nr, "r": nu, "u_unsaturated": nu}
+    size |= {f"next_{name}": size[name] for name in ("y_prev", "u_km1", "u_km2", "u_km3")}
+    return {k: size[k] for k in INPUT_LAYOUT}, {k: size[k] for k in OUTPUT_LAYOUT}
+
+
+def block_slices(sizes: dict[str, int]) -> dict[str, slice]:
+    """Consecutive slices of the blocks `sizes` (in their order) in one vector."""
+    slices, start = {}, 0
+    for name, size in sizes.items():
+        slices[name] = slice(start, start + size)
+        start += size
+    return slices
 
 
 # --- the symbolic step -------------------------------------------------------------------
@@ -137,13 +228,114 @@ def _backward(L: list[list[ca.SX]], inv_diag: list[ca.SX], X: ca.SX) -> ca.SX:
     return ca.vertcat(*rows)
 
 
-def relaxed_step_function(plant: Plant, N: int, reading: Reading) -> ca.Function:
-    """The SX Function of one relaxed step: weights, then the Riccati minimiser.
+def _clip(u: ca.SX, lo: ca.SX, hi: ca.SX) -> ca.SX:
+    """min(max(u, lo), hi) as np.clip computes it: a NaN u stays NaN (C fmin/fmax would
+    drop it), and lo > hi gives hi."""
+    above_lo = ca.if_else(u < lo, lo, u)
+    return ca.if_else(above_lo > hi, hi, above_lo)
+
+
+def _factor_stage(
+    A: ca.DM, B: ca.DM, Pxx: ca.SX, Pxu: ca.SX, Puu: ca.SX, px: ca.SX, pu: ca.SX, R: ca.SX
+) -> tuple[list[list[ca.SX]], list[ca.SX], ca.SX, ca.SX, ca.SX]:
+    """Cholesky factor of M = R + Ba' P Ba and Z = L^-1 [Gx, -R, g], split (Zx, Zu, zg)."""
+    n, nu = B.shape
+    PxxB = Pxx @ B
+    BtPxx_Pux = PxxB.T + Pxu.T  # B'Pxx + Pux, nu x n
+    M = _symmetric(R + BtPxx_Pux @ B + B.T @ Pxu + Puu)
+    Gx = BtPxx_Pux @ A  # Ba'P Aa restricted to x; the u_prev column block is -R
+    g = B.T @ px + pu
+    L, inv_diag = _cholesky(M)
+    Z = _forward(L, inv_diag, ca.horzcat(Gx, -R, g))
+    return L, inv_diag, Z[:, :n], Z[:, n : n + nu], Z[:, n + nu]
+
+
+def _update_stage(
+    A: ca.DM,
+    B: ca.DM,
+    P: tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX],
+    R: ca.SX,
+    CtQ: ca.SX,
+    CtQC: ca.SX,
+    w_j: ca.SX,
+) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX]:
+    """(Pxx, Pxu, Puu, px, pu) of stage j from those of stage j + 1 (1 <= j < N)."""
+    Pxx, Pxu, Puu, px, pu = P
+    _, _, Zx, Zu, zg = _factor_stage(A, B, Pxx, Pxu, Puu, px, pu, R)
+    return (
+        _symmetric(A.T @ Pxx @ A - Zx.T @ Zx + CtQC),
+        -Zx.T @ Zu,
+        _symmetric(R - Zu.T @ Zu),
+        A.T @ px - Zx.T @ zg - CtQ @ w_j,
+        -Zu.T @ zg,
+    )
+
+
+def _stage_function(A: ca.DM, B: ca.DM, CtQ: ca.SX, CtQC: ca.SX) -> ca.Function:
+    """`_update_stage` as a Function that an SX graph calls instead of inlining: the
+    generated C then holds one copy of the stage, called up to N - 2 times, not N copies.
+
+    One packed argument [Pxx | Pxu | Puu | px | pu | r | CtQ | CtQC | w] (matrices by
+    column, CtQ and CtQC by their nonzeros) and one packed result [Pxx | Pxu | Puu | px |
+    pu]. P is dense and CtQ, CtQC keep their own sparsity, so a call runs the operations
+    the inlined stage would on a dense P with no constant entry (and r, CtQ, CtQC with
+    none); the caller only calls it there."""
+    n, nu = B.shape
+    nr = CtQ.shape[1]
+    Pxx, Pxu, Puu = ca.SX.sym("Pxx", n, n), ca.SX.sym("Pxu", n, nu), ca.SX.sym("Puu", nu, nu)
+    px, pu, r, w_j = ca.SX.sym("px", n), ca.SX.sym("pu", nu), ca.SX.sym("r", nu), ca.SX.sym("w", nr)
+    CtQ_s, CtQC_s = ca.SX.sym("CtQ", CtQ.sparsity()), ca.SX.sym("CtQC", CtQC.sparsity())
+    P = (Pxx, Pxu, Puu, px, pu)
+    nxt = _update_stage(A, B, P, ca.diag(r), CtQ_s, CtQC_s, w_j)
+    packed_in = ca.vertcat(*(M.nz[:] for M in (*P, r, CtQ_s, CtQC_s, w_j)))
+    packed_out = ca.vertcat(*(ca.vec(ca.densify(M)) for M in nxt))
+    return ca.Function(
+        "relaxed_stage",
+        [packed_in],
+        [packed_out],
+        ["P_r_CtQ_CtQC_w"],
+        ["P_next"],
+        {"never_inline": True},
+    )
+
+
+def _call_stage(
+    stage: ca.Function,
+    P: tuple[ca.SX, ...],
+    r: ca.SX,
+    CtQ: ca.SX,
+    CtQC: ca.SX,
+    w_j: ca.SX,
+) -> tuple[ca.SX, ...]:
+    """stage(P, ...) with P unpacked from the packed result into its five blocks."""
+    packed = stage(ca.vertcat(*(M.nz[:] for M in (*P, r, CtQ, CtQC, w_j))))
+    blocks, start = [], 0
+    for M in P:
+        rows, cols = M.shape
+        blocks.append(ca.reshape(packed[start : start + rows * cols], rows, cols))
+        start += rows * cols
+    return tuple(blocks)
+
+
+def _is_symbolic(M: ca.SX) -> bool:
+    """No constant nonzero: operations on M are those on a symbol of its sparsity."""
+    return not any(e.is_constant() for e in M.nonzeros())
+
+
+def _step_expressions(
+    plant: Plant, N: int, reading: Reading, stage_calls: bool = True
+) -> tuple[dict[str, ca.SX], dict[str, ca.SX]]:
+    """The symbols (INPUT_LAYOUT) and results (OUTPUT_LAYOUT) of one relaxed step.
 
     Value function V_j(xi) = xi' P_j xi + 2 p_j' xi + const on xi_j = [x(k+j); u(k+j-1)],
     with P = [[Pxx, Pxu], [Pxu', Puu]]. V_N is the output cost at k+N; going back, each
     stage adds the move cost ||u - u_prev||^2_R of its input and, for j >= 1, the output
     cost at k+j. M = R + Ba' P Ba is factored by an explicit Cholesky (nu x nu).
+
+    stage_calls: once P is structurally dense (from stage N - 2 for a dense A), stages
+    1 <= j < N are calls to one `_stage_function` rather than inlined copies: the same
+    operations on the same values (bit-identical results), ~4x less C, and a faster
+    step (the inlined one is bound by fetching its ~100 KB of machine code).
     """
     n, nu, nr = plant.n, plant.nu, plant.nr
     if not (isinstance(N, int | np.integer) and N >= 1):
@@ -158,37 +350,55 @@ def relaxed_step_function(plant: Plant, N: int, reading: Reading) -> ca.Function
     umin, umax = ca.SX.sym("umin", nu), ca.SX.sym("umax", nu)
     alpha = ca.SX.sym("alpha")
 
+    y = C @ x
     weights = weights_function(nr, nu, reading)
-    q, r = weights(C @ x, y_prev, u1, u2, u3, w_tilde[:nr], ymin, ymax, umin, umax, alpha)
+    q, r = weights(y, y_prev, u1, u2, u3, w_tilde[:nr], ymin, ymax, umin, umax, alpha)
     R = ca.diag(r)
     CtQ = C.T @ ca.diag(q)  # n x nr
     CtQC = _symmetric(CtQ @ C)
+    stage = None
+    if stage_calls and N > 2 and all(map(_is_symbolic, (r, CtQ, CtQC))):
+        stage = _stage_function(A, B, CtQ, CtQC)
 
     def w(i: int) -> ca.SX:  # w(k+i), i = 1..N
         return w_tilde[(i - 1) * nr : i * nr]
 
-    Pxx, Pxu, Puu = CtQC, ca.SX(n, nu), ca.SX(nu, nu)
-    px, pu = -CtQ @ w(N), ca.SX(nu, 1)
-    for j in reversed(range(N)):
-        PxxB = Pxx @ B
-        BtPxx_Pux = PxxB.T + Pxu.T  # B'Pxx + Pux, nu x n
-        M = _symmetric(R + BtPxx_Pux @ B + B.T @ Pxu + Puu)
-        Gx = BtPxx_Pux @ A  # Ba'P Aa restricted to x; the u_prev column block is -R
-        g = B.T @ px + pu
-        L, inv_diag = _cholesky(M)
-        Z = _forward(L, inv_diag, ca.horzcat(Gx, -R, g))
-        Zx, Zu, zg = Z[:, :n], Z[:, n : n + nu], Z[:, n + nu]
-        if j == 0:
-            u = -_backward(L, inv_diag, Zx @ x + Zu @ u1 + zg)
-            K_N = _backward(L, inv_diag, Zx)  # M^-1 Gx = Pi_1 H^-1 F1
-            break
-        Pxx = _symmetric(A.T @ Pxx @ A - Zx.T @ Zx + CtQC)
-        Pxu = -Zx.T @ Zu
-        Puu = _symmetric(R - Zu.T @ Zu)
-        px = A.T @ px - Zx.T @ zg - CtQ @ w(j)
-        pu = -Zu.T @ zg
-    inputs = [x, y_prev, u1, u2, u3, w_tilde, ymin, ymax, umin, umax, alpha]
-    outputs = [ca.densify(u), ca.densify(K_N), ca.densify(q), ca.densify(r)]
+    P = (CtQC, ca.SX(n, nu), ca.SX(nu, nu), -CtQ @ w(N), ca.SX(nu, 1))
+    for j in reversed(range(1, N)):
+        if stage is not None and all(M.is_dense() and _is_symbolic(M) for M in P):
+            P = _call_stage(stage, P, r, CtQ, CtQC, w(j))
+        else:
+            P = _update_stage(A, B, P, R, CtQ, CtQC, w(j))
+    L, inv_diag, Zx, Zu, zg = _factor_stage(A, B, *P, R)
+    u = -_backward(L, inv_diag, Zx @ x + Zu @ u1 + zg)
+    K_N = _backward(L, inv_diag, Zx)  # M^-1 Gx = Pi_1 H^-1 F1
+    u_applied = _clip(u, umin, umax) if reading.saturate_input else u
+    symbols = {"x": x, "w_tilde": w_tilde, "ymin": ymin, "ymax": ymax, "umin": umin}
+    symbols |= {"umax": umax, "y_prev": y_prev, "u_km1": u1, "u_km2": u2, "u_km3": u3}
+    symbols["alpha"] = alpha
+    results = {"u": u_applied, "K_N": ca.vec(K_N), "q": q, "r": r}
+    results |= {"next_y_prev": y, "next_u_km1": u_applied, "next_u_km2": u1}
+    results |= {"next_u_km3": u2, "u_unsaturated": u}
+    results = {name: ca.densify(value) for name, value in results.items()}
+    return {k: symbols[k] for k in INPUT_LAYOUT}, {k: results[k] for k in OUTPUT_LAYOUT}
+
+
+def relaxed_step_function(
+    plant: Plant, N: int, reading: Reading, *, packed: bool = True, stage_calls: bool = True
+) -> ca.Function:
+    """The SX Function of one relaxed step: weights, the Riccati minimiser, saturation.
+
+    packed (default): z -> out, one vector each (INPUT_LAYOUT, OUTPUT_LAYOUT), the
+    Function `CompiledPath` compiles. packed=False: the same expressions with the
+    per-argument reference layout (INPUT_NAMES) -> (u unsaturated, K_N nu x n, q, r).
+    """
+    symbols, results = _step_expressions(plant, N, reading, stage_calls)
+    if packed:
+        z, out = ca.vertcat(*symbols.values()), ca.vertcat(*results.values())
+        return ca.Function(FUNCTION_NAME, [z], [out], ["z"], ["out"])
+    K_N = ca.reshape(results["K_N"], plant.nu, plant.n)
+    outputs = [results["u_unsaturated"], K_N, results["q"], results["r"]]
+    inputs = [symbols[name] for name in INPUT_NAMES]
     return ca.Function(FUNCTION_NAME, inputs, outputs, INPUT_NAMES, OUTPUT_NAMES)
 
 
@@ -239,12 +449,25 @@ def compile_shared(source: str, target: Path, flags: tuple[str, ...]) -> None:
 
 
 class CompiledPath:
-    """One relaxed step (weights + minimiser) as compiled C, called through a bound buffer.
+    """One relaxed step (weights + minimiser + saturation) as compiled C, with the law's
+    history kept in the bound input vector.
+
+    Per step: `compute(x, w_tilde, ymin, ymax, umin, umax)` returns the applied input u;
+    the read-only views `u`, `K_N` (nu x n), `q`, `r` and `u_unsaturated` show that
+    step's results and are overwritten by the next call (copy what must outlive it). The
+    history the next call reads is shown by the read-only views `y_prev`, `u_km1`,
+    `u_km2`, `u_km3`: `reset` puts it at rest, each `compute` shifts it (y_prev = C x,
+    u_km1 = u, u_km2 = old u_km1, u_km3 = old u_km2), and `set_last_input` replaces the
+    u_km1 entry when the caller applies another input than the computed one.
 
     Attributes after construction: `so_path` (the cached library), `compiled` (True when
     this construction compiled it, False when it was loaded from the cache),
-    `compile_seconds` (None when cached), `source_chars` (size of the generated C) and
-    `function` (the SX Function, for reference evaluation).
+    `compile_seconds` (None when cached), `source_chars` (size of the generated C),
+    `flags` (default: `default_flags()`), `function` (the packed SX Function, for
+    reference evaluation: `function(z)` with z = `input_vector`), and `input_slices` /
+    `output_slices` (the blocks of INPUT_LAYOUT / OUTPUT_LAYOUT in the two vectors).
+    stage_calls=False compiles the fully inlined recursion (same results, ~4x the C; see
+    `_step_expressions`).
     """
 
     def __init__(
@@ -254,20 +477,22 @@ class CompiledPath:
         reading: Reading,
         cache_dir: Path | None = None,
         *,
-        flags: tuple[str, ...] = DEFAULT_FLAGS,
+        flags: tuple[str, ...] | None = None,
+        stage_calls: bool = True,
     ) -> None:
         self.plant, self.N, self.reading = plant, int(N), reading
-        self.function = relaxed_step_function(plant, N, reading)
+        self.flags = tuple(default_flags() if flags is None else flags)
+        self.function = relaxed_step_function(plant, N, reading, stage_calls=stage_calls)
         source = generate_source(self.function)
         self.source_chars = len(source)
-        key = cache_key(plant, self.N, reading, source, tuple(flags))
+        key = cache_key(plant, self.N, reading, source, self.flags)
         directory = Path(cache_dir) if cache_dir is not None else default_cache_dir()
         self.so_path = directory / f"{FUNCTION_NAME}_{key[:24]}.so"
         self.compiled = not self.so_path.is_file()
         self.compile_seconds: float | None = None
         if self.compiled:
             start = time.perf_counter()
-            compile_shared(source, self.so_path, tuple(flags))
+            compile_shared(source, self.so_path, self.flags)
             self.compile_seconds = time.perf_counter() - start
         try:
             external = ca.external(FUNCTION_NAME, str(self.so_path))
@@ -276,30 +501,81 @@ class CompiledPath:
             raise CompilerUnavailable(
                 f"compiled fast path: cannot load {self.so_path}: {first}"
             ) from exc
-        n, nu, nr = plant.n, plant.nu, plant.nr
-        sizes_in = [n, nr, nu, nu, nu, self.N * nr, nr, nr, nu, nu, 1]
-        sizes_out = [nu, nu * n, nr, nu]
-        if [external.nnz_in(i) for i in range(external.n_in())] != sizes_in or [
-            external.nnz_out(i) for i in range(external.n_out())
-        ] != sizes_out:
+        sizes_in, sizes_out = block_sizes(plant, self.N)
+        layout = ([external.nnz_in(i) for i in range(external.n_in())], external.n_out())
+        if layout != ([sum(sizes_in.values())], 1) or external.nnz_out(0) != sum(
+            sizes_out.values()
+        ):
             raise CompilerUnavailable(f"compiled fast path: {self.so_path} has unexpected layout")
-        # Bound once, as in casadi_call.BufferedFunction; a call then costs the copies in,
-        # the C code and (by default) the copies out.
-        self._inputs = [np.zeros(size) for size in sizes_in]
-        self._outputs = [np.zeros(size) for size in sizes_out]
+        self.input_slices = block_slices(sizes_in)
+        self.output_slices = block_slices(sizes_out)
+        # Bound once: a call is then the C code plus the copies compute() makes.
+        self._z = np.zeros(sum(sizes_in.values()))
+        self._out = np.zeros(sum(sizes_out.values()))
         self._buffer, self._trigger = external.buffer()
-        for i, array in enumerate(self._inputs):
-            self._buffer.set_arg(i, memoryview(array))
-        for i, array in enumerate(self._outputs):
-            self._buffer.set_res(i, memoryview(array))
-        self._w_stacked = self._inputs[5]
-        self._w_rows = self._w_stacked.reshape(self.N, nr)
-        u, K, q, r = self._outputs
-        # CasADi stores the dense nu x n output column-major: K[i, j] = buffer[j * nu + i].
-        views = (u.view(), K.reshape(n, nu).T, q.view(), r.view())
-        for view in views:
-            view.flags.writeable = False
-        self._views = views
+        self._buffer.set_arg(0, memoryview(self._z))
+        self._buffer.set_res(0, memoryview(self._out))
+        s_in, s_out = self.input_slices, self.output_slices
+        self._data = self._z[: s_in["umax"].stop]  # x | w_tilde | ymin | ymax | umin | umax
+        self._history = self._z[s_in["y_prev"].start : s_in["u_km3"].stop]
+        self._next_history = self._out[s_out["next_y_prev"].start : s_out["next_u_km3"].stop]
+        self._last_input = self._z[s_in["u_km1"]]
+        self._alpha = self._z[s_in["alpha"]]
+
+        def view(array: np.ndarray) -> np.ndarray:
+            array = array.view()
+            array.flags.writeable = False
+            return array
+
+        n, nu = plant.n, plant.nu
+        self.u = view(self._out[s_out["u"]])
+        # CasADi's column-major nu x n: K_N[i, j] = out[K_N.start + j * nu + i].
+        self.K_N = view(self._out[s_out["K_N"]].reshape(n, nu).T)
+        self.q = view(self._out[s_out["q"]])
+        self.r = view(self._out[s_out["r"]])
+        self.u_unsaturated = view(self._out[s_out["u_unsaturated"]])
+        self.y_prev, self.u_km1, self.u_km2, self.u_km3 = (
+            view(self._z[s_in[name]]) for name in ("y_prev", "u_km1", "u_km2", "u_km3")
+        )
+        self.input_vector = view(self._z)
+        self.output_vector = view(self._out)
+
+    @property
+    def alpha(self) -> float:
+        return float(self._alpha[0])
+
+    def reset(self, x0: np.ndarray, u0: np.ndarray, alpha: float) -> None:
+        """History at rest before k = 0: y_prev = C x0, u_km1 = u_km2 = u_km3 = u0."""
+        s = self.input_slices
+        self._z[s["y_prev"]] = self.plant.C @ np.asarray(x0, dtype=float)
+        for name in ("u_km1", "u_km2", "u_km3"):
+            self._z[s[name]] = u0
+        self._alpha[0] = alpha
+
+    def compute(
+        self,
+        x: np.ndarray,
+        w_tilde: np.ndarray,
+        ymin: np.ndarray,
+        ymax: np.ndarray,
+        umin: np.ndarray,
+        umax: np.ndarray,
+    ) -> np.ndarray:
+        """The applied input u(k) of one step, as the read-only view `u`.
+
+        w_tilde = w(k+1..k+N), an (N, nr) array or stacked (N * nr,); all arguments are
+        float arrays. Also sets `K_N`, `q`, `r`, `u_unsaturated` and shifts the history.
+        Non-finite weights and inputs come back as they are.
+        """
+        _concatenate((x, w_tilde.reshape(-1), ymin, ymax, umin, umax), out=self._data)
+        self._trigger()
+        self._history[:] = self._next_history
+        return self.u
+
+    def set_last_input(self, u: np.ndarray) -> None:
+        """Make u the input applied at the last step (u_km1 of the next one), in place of
+        the computed one; y_prev, u_km2 and u_km3 are unchanged."""
+        self._last_input[:] = u
 
     def step(
         self,
@@ -317,27 +593,27 @@ class CompiledPath:
         *,
         copy: bool = True,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(u, K_N, q, r) of one step; w_tilde is w(k+1..k+N), (N, nr) or stacked (N * nr,).
+        """Slow reference: (u, K_N, q, r) of one step from explicit history, no state.
 
-        Returns fresh arrays; with copy=False, read-only views of the output buffers that
-        the next call overwrites. u is unsaturated; non-finite weights come back as they are.
+        The per-argument call kept for reference and for callers not yet on reset /
+        compute (~2x compute's time: eleven slice writes and the copies out). u is
+        unsaturated; w_tilde is w(k+1..k+N), (N, nr) or stacked (N * nr,). Returns
+        fresh arrays; with copy=False, the read-only views (`u_unsaturated`, `K_N`, `q`,
+        `r`) that the next call overwrites. Shares the input vector with `compute`: it
+        leaves there the history and alpha it was given, unshifted. Non-finite weights
+        come back as they are.
         """
-        i_x, i_yp, i_u1, i_u2, i_u3, _, i_ymin, i_ymax, i_umin, i_umax, i_alpha = self._inputs
-        i_x[:] = x
-        i_yp[:] = y_prev
-        i_u1[:] = u_km1
-        i_u2[:] = u_km2
-        i_u3[:] = u_km3
-        if getattr(w_tilde, "ndim", 1) == 2:
-            self._w_rows[:] = w_tilde
-        else:
-            self._w_stacked[:] = w_tilde
-        i_ymin[:] = ymin
-        i_ymax[:] = ymax
-        i_umin[:] = umin
-        i_umax[:] = umax
-        i_alpha[0] = alpha
+        z, s = self._z, self.input_slices
+        z[s["x"]] = x
+        z[s["w_tilde"]] = np.reshape(w_tilde, -1)
+        for name, value in (("ymin", ymin), ("ymax", ymax), ("umin", umin), ("umax", umax)):
+            z[s[name]] = value
+        for name, value in (("y_prev", y_prev), ("u_km1", u_km1), ("u_km2", u_km2)):
+            z[s[name]] = value
+        z[s["u_km3"]] = u_km3
+        self._alpha[0] = alpha
         self._trigger()
+        views = (self.u_unsaturated, self.K_N, self.q, self.r)
         if copy:
-            return tuple(v.copy() for v in self._views)  # type: ignore[return-value]
-        return self._views
+            return tuple(v.copy() for v in views)  # type: ignore[return-value]
+        return views

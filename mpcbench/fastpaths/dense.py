@@ -1,15 +1,17 @@
-"""Dense path of the relaxed law: H and F1 as affine combinations of fixed matrices.
+"""Dense path of the relaxed law: H and f as affine combinations of fixed matrices.
 
 With diagonal Q = diag(q) and R = diag(r) held over the horizon (eq. 13),
 
     H  = sum_p q_p M_p + sum_j r_j M'_j,   M_p = 2 sum_i (C Psi)_{i,p}' (C Psi)_{i,p},
                                           M'_j = 2 sum_i D_{i,j}' D_{i,j}
-    F1 = sum_p q_p G_p,                    G_p = 2 sum_i (C Psi)_{i,p}' (C Phi)_{i,p}
+    f  = F1 x + F2 w~ + F3 u_p = 2 (C Psi)' Q~ (C Phi x - w~) - 2 Pi_1' R u_p
 
-where (C Psi)_{i,p} is the row of output p at prediction step i. The M, G stacks are
-built once; per step H and F1 are one matrix-vector product each with the nr + nu
-weights, then one LAPACK posv solves for [f, F1] together. Few, large numpy calls:
-per-call overhead, not flops, dominates at these sizes (DESIGN.md).
+where (C Psi)_{i,p} is the row of output p at prediction step i and Q~ the weights
+tiled over the horizon. The M stack is built once; per step H is one matrix-vector
+product with the nr + nu weights, f four small products, then one LAPACK posv with a
+single right-hand side gives u(k). The gain K_N = Pi_1 H^-1 F1 of eq. 23 is not needed
+for u(k): `gain` computes it after the timed window, for S_N. Few, large numpy calls:
+per-call overhead, not flops, dominates at these sizes.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from mpcbench.model import Plant, prediction_matrices
 
 
 class DensePath:
-    """u(k) and K_N of the paper's cost for given diagonal weights (eq. 14 and 23)."""
+    """u(k) of the paper's cost for given diagonal weights (eq. 14), and K_N (eq. 23)."""
 
     def __init__(self, plant: Plant, N: int) -> None:
         pr = prediction_matrices(plant, N)
@@ -36,10 +38,10 @@ class DensePath:
         self._G = np.stack([2.0 * pr.CPsi[rows].T @ pr.CPhi[rows] for rows in rows_of]).reshape(
             nr, -1
         )
-        self._CPsi_T = np.ascontiguousarray(pr.CPsi.T)
+        self._CPhi = np.ascontiguousarray(pr.CPhi)
+        self._CPsi_T2 = np.ascontiguousarray(2.0 * pr.CPsi.T)
         self._q_index = np.tile(np.arange(nr), N)
         self._weights = np.empty(nr + nu)
-        self._rhs = np.empty((self.size, 1 + n), order="F")
 
     def hessian(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """H and F1 of eq. 13 for weights q, r."""
@@ -53,9 +55,25 @@ class DensePath:
         self, q: np.ndarray, r: np.ndarray, u_prev: np.ndarray, w_tilde: np.ndarray
     ) -> np.ndarray:
         """F2 w~ + F3 u_p of eq. 13 (the part of f that does not multiply x)."""
-        g = -2.0 * (self._CPsi_T @ (q[self._q_index] * w_tilde.reshape(-1)))
+        g = -(self._CPsi_T2 @ (q[self._q_index] * w_tilde.reshape(-1)))
         g[: self.nu] -= 2.0 * r * u_prev
         return g
+
+    def gradient(
+        self,
+        q: np.ndarray,
+        r: np.ndarray,
+        x: np.ndarray,
+        u_prev: np.ndarray,
+        w_tilde: np.ndarray,
+    ) -> np.ndarray:
+        """f = F1 x + F2 w~ + F3 u_p of eq. 13, from the free-response error C Phi x - w~."""
+        error = self._CPhi @ x
+        error -= w_tilde.reshape(-1)
+        error *= q[self._q_index]
+        f = self._CPsi_T2 @ error
+        f[: self.nu] -= 2.0 * r * u_prev
+        return f
 
     def solve(
         self,
@@ -64,20 +82,43 @@ class DensePath:
         x: np.ndarray,
         u_prev: np.ndarray,
         w_tilde: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, str]:
-        """u(k), K_N and 'ok', or 'ill-conditioned' when Cholesky failed on an H that is
+    ) -> tuple[np.ndarray, str]:
+        """u(k) and 'ok', or 'ill-conditioned' when Cholesky failed on an H that is
         positive definite in exact arithmetic (weights spanning more than ~1e16) and a
-        least-squares solve gave the minimiser to the accuracy the data allow."""
+        least-squares solve gave the minimiser to the accuracy the data allow. Non-finite
+        weights give a NaN input (the caller's check, after the timed window, sees it)."""
+        w = self._weights
+        w[: len(q)], w[len(q) :] = q, r
+        H = (w @ self._M).reshape(self.size, self.size)
+        f = self.gradient(q, r, x, u_prev, w_tilde)
+        _, solution, info = dposv(H, f, lower=0, overwrite_a=1, overwrite_b=1)
+        if info == 0:
+            return -solution[: self.nu], "ok"
+        if not (np.isfinite(q).all() and np.isfinite(r).all()):
+            return np.full(self.nu, np.nan), "ok"
+        H, _ = self.hessian(q, r)
+        f = self.gradient(q, r, x, u_prev, w_tilde)
+        return -scipy.linalg.lstsq(H, f, check_finite=False)[0][: self.nu], "ill-conditioned"
+
+    def gain(self, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """K_N = Pi_1 H^-1 F1 (eq. 23), by least squares when Cholesky fails."""
         H, F1 = self.hessian(q, r)
-        rhs = self._rhs
-        rhs[:, 0] = self.linear_term(q, r, u_prev, w_tilde)
-        rhs[:, 1:] = F1
-        _, solution, info = dposv(H, rhs, lower=0, overwrite_a=1, overwrite_b=0)
-        status = "ok"
-        if info != 0:
-            H, _ = self.hessian(q, r)
-            solution = scipy.linalg.lstsq(H, rhs, check_finite=False)[0]
-            status = "ill-conditioned"
-        K_N = solution[: self.nu, 1:]
-        u = -(solution[: self.nu, 0] + K_N @ x)
-        return u, K_N, status
+        try:
+            solution = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), F1)
+        except (np.linalg.LinAlgError, ValueError):
+            solution = scipy.linalg.lstsq(H, F1, check_finite=False)[0]
+        return solution[: self.nu]
+
+    def plan(
+        self,
+        q: np.ndarray,
+        r: np.ndarray,
+        x: np.ndarray,
+        u_prev: np.ndarray,
+        w_tilde: np.ndarray,
+    ) -> np.ndarray:
+        """The whole minimiser u~ (N * nu) of eq. 14, for the benchmark's activity check
+        (not the timed law: a plain, robust least-squares solve)."""
+        H, _ = self.hessian(q, r)
+        f = self.gradient(q, r, x, u_prev, w_tilde)
+        return -scipy.linalg.lstsq(H, f, check_finite=False)[0]

@@ -4,12 +4,15 @@ A formulation writes its cost J(z, p) and constraints g(z, p) in CasADi SX, with
 z the decision vector and p the step's parameters (PARAMETERS). `export_qp`
 differentiates them once: H = d2J/dz2 and A = dg/dz must not depend on p (constant
 weights), so they are evaluated at setup; f, the row bounds and the box bounds are
-affine in p and become one CasADi Function called every step.
+affine in p and become one CasADi Function. `StepData` evaluates it every step, by
+default as the exact affine map out = M p + c taken from that Function once.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -53,8 +56,16 @@ class QPFormulation:
     settings: dict[str, object]
     stages: Stages | None = None
 
-    def step_data(self) -> StepData:
-        return StepData(self.step_function)
+    def step_data(self, lean: bool = True) -> StepData:
+        """Per-step data: the lean affine map (default) or the CasADi Function itself."""
+        if lean:
+            return StepData(self.step_function, affine=self.affine)
+        return StepData(self.step_function, lean=False)
+
+    @cached_property
+    def affine(self) -> AffineStep:
+        """The step Function as out = M p + c, derived once per formulation."""
+        return AffineStep.of(self.step_function)
 
     def planned_input(self, z: np.ndarray, j: int, u_prev: np.ndarray) -> np.ndarray:
         """The input the plan in z schedules j steps after it was made."""
@@ -63,15 +74,105 @@ class QPFormulation:
         return u_prev + move if self.incremental else move.copy()
 
 
-class StepData:
-    """Evaluate a formulation's per-step QP data through a bound CasADi buffer."""
+@dataclass(frozen=True)
+class AffineStep:
+    """A step Function p -> (f, lower, upper, lb, ub) as out = M [p; 1], exactly.
 
-    def __init__(self, function: ca.Function) -> None:
-        self._call = BufferedFunction(function)
+    M is the Function's Jacobian in p (checked constant) with its value at p = 0, c, as
+    the last column. Rows follow QPStep.BUFFER_ORDER (f, lb, lower, ub, upper), so the
+    product is a QPStep buffer. An output that is a constant +-inf (a missing bound, a
+    slack's upper bound) has a zero row and the inf in c only: for finite p the product
+    keeps it inf, never inf - inf.
+    """
+
+    M: np.ndarray
+    n: int
+    m: int
+    sizes: tuple[int, ...]
+
+    @classmethod
+    def of(cls, function: ca.Function) -> AffineStep:
+        names = ["f", "lower", "upper", "lb", "ub"]
+        if function.n_out() != len(names) or [function.name_out(i) for i in range(5)] != names:
+            raise InputError(f"{function.name()}: expected outputs {names}")
+        sym = [
+            ca.SX.sym(function.name_in(i), function.sparsity_in(i)) for i in range(function.n_in())
+        ]
+        p = ca.vertcat(*(ca.vec(s) for s in sym))
+        out = dict(zip(names, function.call(sym), strict=True))
+        expr = ca.vertcat(*(ca.vec(out[k]) for k in QPStep.BUFFER_ORDER))
+        zeros = [ca.DM.zeros(function.sparsity_in(i)) for i in range(function.n_in())]
+        at_zero = dict(zip(names, function.call(zeros), strict=True))
+        c = np.concatenate(
+            [np.array(at_zero[k], dtype=float).reshape(-1, order="F") for k in QPStep.BUFFER_ORDER]
+        )
+        jac = ca.jacobian(expr, p)
+        finite = np.flatnonzero(np.isfinite(c))
+        if np.any(np.isnan(c)):
+            raise InputError(f"{function.name()}: NaN in the step data at p = 0")
+        if finite.size and ca.depends_on(jac[finite.tolist(), :], p):
+            raise InputError(f"{function.name()}: the step data are not affine in the parameters")
+        M = np.zeros((c.size, p.numel() + 1))
+        M[finite, :-1] = np.array(ca.evalf(ca.densify(jac[finite.tolist(), :])), dtype=float)
+        if not np.all(np.isfinite(M)):
+            raise InputError(f"{function.name()}: non-finite derivative of the step data")
+        M[:, -1] = c
+        n, m = function.nnz_out("f"), function.nnz_out("lower")
+        sizes = tuple(function.nnz_in(i) for i in range(function.n_in()))
+        return cls(M=M, n=n, m=m, sizes=sizes)
+
+
+class StepData:
+    """A formulation's per-step QP data, from its step Function p -> (f, lower, upper, lb, ub).
+
+    Lean (default): one `np.concatenate` packs the parameters into a preallocated
+    [p; 1]; p' p (one dot) tells that p is finite; one matrix-vector product with
+    `AffineStep.M` writes every output into one preallocated buffer. The QPStep returned
+    is the same object at every call, its arrays views into that buffer
+    (`QPStep.in_buffer`): it holds this call's data until the next call, so use it
+    (solve, check) before asking for the next step. Parameters that are not all finite
+    (infinite bounds at reset, NaN data) fall back to the Function itself, written into
+    the same buffer, so inf and NaN come out exactly as CasADi gives them.
+
+    lean=False: the reference path, the Function through a bound CasADi buffer, its
+    outputs copied into a new QPStep at every call.
+    """
+
+    def __init__(
+        self, function: ca.Function, lean: bool = True, affine: AffineStep | None = None
+    ) -> None:
+        self._function = function
+        self._call: BufferedFunction | None = None
+        self.lean = lean
+        if not lean:
+            self._call = BufferedFunction(function)
+            return
+        self.affine = affine or AffineStep.of(function)
+        rows, cols = self.affine.M.shape
+        self._p = np.ones(cols)
+        self._params = self._p[:-1]
+        self._buffer = np.zeros(rows)
+        self._step = QPStep.in_buffer(self._buffer, self.affine.n, self.affine.m)
 
     def __call__(self, *params: np.ndarray) -> QPStep:
-        f, lower, upper, lb, ub = (v.copy() for v in self._call(*params))
-        return QPStep(f=f, lower=lower, upper=upper, lb=lb, ub=ub)
+        if not self.lean:
+            assert self._call is not None
+            f, lower, upper, lb, ub = (v.copy() for v in self._call(*params))
+            return QPStep(f=f, lower=lower, upper=upper, lb=lb, ub=ub)
+        p = self._p
+        np.concatenate(params, out=self._params)
+        if math.isfinite(np.dot(p, p)):  # p' p: inf or NaN iff some p_i is (or p' p > 1e308)
+            np.dot(self.affine.M, p, out=self._buffer)
+        else:
+            self._exact(params)
+        return self._step
+
+    def _exact(self, params: tuple[np.ndarray, ...]) -> None:
+        if self._call is None:
+            self._call = BufferedFunction(self._function)
+        outputs = self._call(*params)  # in the Function's order: f, lower, upper, lb, ub
+        for name, value in zip(("f", "lower", "upper", "lb", "ub"), outputs, strict=True):
+            getattr(self._step, name)[:] = value
 
 
 def parameter_symbols(plant: Plant, N: int) -> dict[str, ca.SX]:

@@ -37,8 +37,8 @@ class QPShape:
 
     @cached_property
     def K(self) -> np.ndarray:
-        """[A; I]: rows and box as one matrix, for the residual checks."""
-        return np.vstack((self.A, np.eye(self.n)))
+        """[I; A]: box and rows as one matrix, in the order of `QPStep.stacked`."""
+        return np.vstack((np.eye(self.n), self.A))
 
     @property
     def n(self) -> int:
@@ -51,7 +51,12 @@ class QPShape:
 
 @dataclass(frozen=True)
 class QPStep:
-    """What changes every step."""
+    """What changes every step.
+
+    Built field by field, or by `in_buffer` as views into one vector laid out as
+    BUFFER_ORDER = (f, lb, lower, ub, upper), so that the stacked bounds of the box and
+    the rows are contiguous views too and no step concatenates anything.
+    """
 
     f: np.ndarray
     lower: np.ndarray
@@ -59,10 +64,29 @@ class QPStep:
     lb: np.ndarray
     ub: np.ndarray
 
+    BUFFER_ORDER = ("f", "lb", "lower", "ub", "upper")
+
+    @classmethod
+    def in_buffer(cls, buffer: np.ndarray, n: int, m: int) -> QPStep:
+        """The step whose arrays are views into `buffer[: 3 n + 2 m]`, in BUFFER_ORDER;
+        `stacked` is precomputed as the views `[lb; lower]` and `[ub; upper]`. It reads
+        whatever the buffer holds when used (the owner rewrites it in place)."""
+        lo_end, hi_end = 2 * n + m, 3 * n + 2 * m
+        step = cls(
+            f=buffer[:n],
+            lower=buffer[2 * n : lo_end],
+            upper=buffer[lo_end + n : hi_end],
+            lb=buffer[n : 2 * n],
+            ub=buffer[lo_end : lo_end + n],
+        )
+        step.__dict__["stacked"] = (buffer[n:lo_end], buffer[lo_end:hi_end])
+        return step
+
     @cached_property
     def stacked(self) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper bounds of K x = [A x; x]."""
-        return np.concatenate((self.lower, self.lb)), np.concatenate((self.upper, self.ub))
+        """Lower and upper bounds of K x = [x; A x]: the box first, then the rows (DAQP's
+        order). Views for a step made by `in_buffer`, else concatenated once."""
+        return np.concatenate((self.lb, self.lower)), np.concatenate((self.ub, self.upper))
 
 
 @dataclass
@@ -130,9 +154,20 @@ def check_solution(shape: QPShape, step: QPStep, solution: Solution) -> Check:
         return Check(np.inf, np.inf, np.inf, np.nan, False)
     lo, hi = step.stacked
     has_duals = solution.y is not None and solution.z is not None
-    yz = np.concatenate((solution.y, solution.z)) if has_duals else np.zeros(len(lo))
+    if has_duals:
+        y = np.ascontiguousarray(solution.y, dtype=float)
+        z = np.ascontiguousarray(solution.z, dtype=float)
+    else:
+        y, z = np.zeros(shape.m), np.zeros(shape.n)
     primal, scale_p, dual, scale_d, complementarity, scale_c, objective = _residuals(
-        shape.H, shape.K, step.f, lo, hi, np.ascontiguousarray(x, dtype=float), yz
+        shape.H,
+        np.ascontiguousarray(shape.A, dtype=float),
+        step.f,
+        lo,
+        hi,
+        np.ascontiguousarray(x, dtype=float),
+        y,
+        z,
     )
     ok = primal <= PRIMAL_TOL * scale_p
     if has_duals:
@@ -144,38 +179,53 @@ def check_solution(shape: QPShape, step: QPStep, solution: Solution) -> Check:
 
 def _residuals(
     H: np.ndarray,
-    K: np.ndarray,
+    A: np.ndarray,
     f: np.ndarray,
     lo: np.ndarray,
     hi: np.ndarray,
     x: np.ndarray,
-    yz: np.ndarray,
+    y: np.ndarray,
+    z: np.ndarray,
 ) -> tuple[float, float, float, float, float, float, float]:
-    """Residuals of x and duals yz for rows K x = [A x; x] in [lo, hi], with the scales
-    they are judged against. Plain loops: compiled by numba (~2 us for the 747 QP; the
-    same in numpy calls costs ~40 us of call overhead)."""
-    n, rows = x.shape[0], K.shape[0]
+    """Residuals of x and duals (y rows, z box) for K x = [x; A x] in [lo, hi] (box first,
+    as `QPStep.stacked`), with the scales they are judged against. Plain loops: compiled
+    by numba (~2 us for the 747 QP; the same in numpy calls costs ~40 us of call
+    overhead). The rows are visited before the box and the box rows use x itself, so
+    every sum is the one the dense [A; I] version made: the figures are identical."""
+    n, m = x.shape[0], A.shape[0]
     primal, scale_p, scale_y, complementarity = 0.0, 0.0, 0.0, 0.0
     KTyz = np.zeros(n)
-    for i in range(rows):
+    Ax = np.zeros(m)
+    for i in range(m):
         v = 0.0
         for j in range(n):
-            v += K[i, j] * x[j]
-            KTyz[j] += K[i, j] * yz[i]
+            v += A[i, j] * x[j]
+            KTyz[j] += A[i, j] * y[i]
+        Ax[i] = v
+        primal = max(primal, lo[n + i] - v, v - hi[n + i])
+        for bound in (lo[n + i], hi[n + i]):
+            if abs(bound) < np.inf:
+                scale_p = max(scale_p, abs(bound))
+        scale_y = max(scale_y, abs(y[i]))
+    for i in range(n):
+        v = x[i]
+        KTyz[i] += z[i]
         primal = max(primal, lo[i] - v, v - hi[i])
         for bound in (lo[i], hi[i]):
             if abs(bound) < np.inf:
                 scale_p = max(scale_p, abs(bound))
-        scale_y = max(scale_y, abs(yz[i]))
+        scale_y = max(scale_y, abs(z[i]))
     scale_p += 1.0
-    for i in range(rows):
-        v = 0.0
-        for j in range(n):
-            v += K[i, j] * x[j]
-        # y+ (hi - v) and y- (v - lo), distances capped at scale_p so that a dual on a
-        # missing bound counts with the cap instead of giving inf * 0.
-        gap = hi[i] - v if yz[i] > 0 else v - lo[i]
-        complementarity = max(complementarity, abs(yz[i]) * min(max(gap, 0.0), scale_p))
+    # y+ (hi - v) and y- (v - lo), distances capped at scale_p so that a dual on a
+    # missing bound counts with the cap instead of giving inf * 0.
+    for i in range(m):
+        v, dual_i = Ax[i], y[i]
+        gap = hi[n + i] - v if dual_i > 0 else v - lo[n + i]
+        complementarity = max(complementarity, abs(dual_i) * min(max(gap, 0.0), scale_p))
+    for i in range(n):
+        v, dual_i = x[i], z[i]
+        gap = hi[i] - v if dual_i > 0 else v - lo[i]
+        complementarity = max(complementarity, abs(dual_i) * min(max(gap, 0.0), scale_p))
     dual, scale_d, objective = 0.0, 0.0, 0.0
     for i in range(n):
         Hx = 0.0

@@ -3,14 +3,21 @@
 Choices: `daqp.Model` (DAQP >= 0.7) instead of the one-shot `daqp.solve`, so H is factored
 and A transformed once at `setup`, and each step only calls `update(f, bupper, blower)`.
 The box is given as DAQP's "simple bounds": bupper/blower hold the n box bounds first,
-then the m rows; ±inf become ±1e30, DAQP's infinity. `info["lam"]` has the same layout
-(box first) and already our sign (`H x + f + A' lam_rows + lam_box = 0`, positive at an
-upper bound). Warm start is DAQP's own: after a solve the workspace keeps its working set
-(each constraint's active and lower/upper bits in `sense`) and the next solve starts
-from it. Passing `sense=1` by hand, as `daqp.solve` would need, marks a constraint active
-at its *upper* bound only (bit 2 flags "at lower"), so the workspace is the safer route.
-A cold backend resets `sense` to zeros before every solve. primal_tol is tightened from
-1e-6 to 1e-9 to match the other backends; dual_tol stays at DAQP's 1e-12.
+then the m rows, which is the order of `QPStep.stacked`; ±inf become ±1e30, DAQP's
+infinity, clipped into two arrays allocated at setup (one ufunc call each, no
+concatenation). `Model.update` keeps references to the arrays it gets, without copying
+(`np.ascontiguousarray` of a float64 vector is the vector itself), and computes the LDP
+data from them before it returns; `Model.solve` returns fresh copies of x and of
+`info["lam"]`, so a Solution is never overwritten by a later solve and is not copied
+again here. `info["lam"]` has the box-first layout and already our sign
+(`H x + f + A' lam_rows + lam_box = 0`, positive at an upper bound). Warm start is
+DAQP's own: after a solve the workspace keeps its working set (each constraint's active
+and lower/upper bits in `sense`) and the next solve starts from it. Passing `sense=1` by
+hand, as `daqp.solve` would need, marks a constraint active at its *upper* bound only
+(bit 2 flags "at lower"), so the workspace is the safer route. A cold backend resets
+`sense` to zeros before every solve (DAQP copies the array into its workspace and
+leaves ours as it is). primal_tol is tightened from 1e-6 to 1e-9 to match the other
+backends; dual_tol stays at DAQP's 1e-12.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ EXITFLAGS = {
     -5: "nonconvex",
     -6: "overdetermined initial working set",
 }
+STATUS = {flag: f"{flag} ({text})" for flag, text in EXITFLAGS.items()}
 
 DEFAULTS: dict[str, object] = {
     "primal_tol": 1e-9,
@@ -55,17 +63,22 @@ class DAQPBackend:
         self._model: daqp.Model | None = None
         self._n = 0
         self._cold_sense = np.zeros(0, dtype=np.int32)
+        self._upper = np.zeros(0)
+        self._lower = np.zeros(0)
         self._setup_flag = 0
 
-    @staticmethod
-    def _bounds(step: QPStep) -> tuple[np.ndarray, np.ndarray]:
-        upper = np.minimum(np.concatenate([step.ub, step.upper]), INFINITY)
-        lower = np.maximum(np.concatenate([step.lb, step.lower]), -INFINITY)
-        return upper, lower
+    def _bounds(self, step: QPStep) -> tuple[np.ndarray, np.ndarray]:
+        """[box; rows] bounds clipped to ±INFINITY, into the arrays made at setup."""
+        lo, hi = step.stacked
+        np.minimum(hi, INFINITY, out=self._upper)
+        np.maximum(lo, -INFINITY, out=self._lower)
+        return self._upper, self._lower
 
     def setup(self, shape: QPShape, first: QPStep) -> None:
         self._n = shape.n
         self._cold_sense = np.zeros(shape.n + shape.m, dtype=np.int32)
+        self._upper = np.empty(shape.n + shape.m)
+        self._lower = np.empty(shape.n + shape.m)
         upper, lower = self._bounds(first)
         model = daqp.Model()
         model.settings = dict(self.options)  # before setup: eps_prox shapes the factorisation
@@ -92,21 +105,22 @@ class DAQPBackend:
             )
         watch = Stopwatch()
         upper, lower = self._bounds(step)
-        f = np.array(step.f, dtype=float)
+        # update() reads f (converted only when it is not a float64 vector) before it returns
         if self.warm_start:
-            model.update(f=f, bupper=upper, blower=lower)
+            model.update(f=step.f, bupper=upper, blower=lower)
         else:
-            model.update(f=f, bupper=upper, blower=lower, sense=self._cold_sense.copy())
+            model.update(f=step.f, bupper=upper, blower=lower, sense=self._cold_sense)
         update_s = watch.lap()
         x, _, exitflag, info = model.solve()
         solve_s = watch.lap()
-        lam = np.array(info["lam"], dtype=float)
+        lam = info["lam"]  # a copy made by solve(), box first
+        n = self._n
         return Solution(
             found=exitflag == 1,
-            x=np.array(x, dtype=float),
-            y=lam[self._n :],
-            z=lam[: self._n],
-            status=f"{exitflag} ({EXITFLAGS.get(exitflag, 'unknown exitflag')})",
+            x=x,
+            y=lam[n:],
+            z=lam[:n],
+            status=STATUS.get(exitflag) or f"{exitflag} (unknown exitflag)",
             iterations=int(info["iterations"]),
             update_s=update_s,
             solve_s=solve_s,

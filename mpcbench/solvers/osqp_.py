@@ -3,12 +3,15 @@
 Choices: the box is stacked under the rows as `[A; I]`, so one `update(q, l, u)` per step
 pushes everything that changes and the KKT factorisation from `setup` is reused. The
 tolerances default far below OSQP's own (1e-3) so its answers are comparable with the
-active-set solvers; polishing is off (it prints and changes the iteration count);
-`adaptive_rho_interval` is fixed so rho updates depend on iterations, not on measured
-setup time, and runs are reproducible. Warm start uses the previous (x, y); a cold
-backend turns `warm_starting` off so every solve starts from zero (rho as adapted by
-earlier solves is kept either way, as OSQP does). OSQP's y for `[A; I]` already follows
-`P x + q + A' y = 0`, so its first m entries are our y and the last n our z.
+active-set solvers (1e-10: at 1e-9 the soft-output 747 problem, whose exact-penalty term
+1e4 sum(s) sets the relative scale, ended 1.35e-5 from quadprog in u; at 1e-10, 6.8e-7).
+Polishing is off: it prints, changes the iteration count, and on that soft problem moved
+u by 0.18 from quadprog's answer. `adaptive_rho_interval` is fixed so rho updates depend
+on iterations, not on measured setup time, and runs are reproducible. Warm start uses the
+previous (x, y); a cold backend turns `warm_starting` off so every solve starts from
+zero (rho as adapted by earlier solves is kept either way, as OSQP does). OSQP's y for
+`[A; I]` already follows `P x + q + A' y = 0`, so its first m entries are our y and the
+last n our z.
 """
 
 from __future__ import annotations
@@ -20,8 +23,8 @@ import scipy.sparse as sp
 from mpcbench.solvers.base import QPShape, QPStep, Solution, Stopwatch, merge_options
 
 DEFAULTS: dict[str, object] = {
-    "eps_abs": 1e-9,
-    "eps_rel": 1e-9,
+    "eps_abs": 1e-10,
+    "eps_rel": 1e-10,
     "eps_prim_inf": 1e-4,
     "eps_dual_inf": 1e-4,
     "max_iter": 100000,

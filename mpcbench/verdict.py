@@ -1,0 +1,206 @@
+"""The verdict paragraph of a study: computed from its metrics table, never hand-written.
+
+For one plant it states the fastest constrained backend and its timed window, each
+relaxed controller's timed window and speed ratio, its tracking relative to
+constrained MPC, its violations and statuses, whether the scenarios made the
+constraints matter, and then each of the paper's three claims, marked confirmed,
+refuted or not tested, with the number that decides it. The rules are the constants
+below; docs/verdict.md states them for a reader.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+
+CONSTRAINED_TYPES = ("alamir", "alamir-sparse", "wang")
+ACTIVE_SHARE = 0.10
+"""Constraints 'matter' in a scenario when constrained MPC has an active output
+constraint on at least this share of its steps."""
+TRACKING_MARGIN = 1.10
+"""'Tracks as well as constrained MPC': total IAE at most this times constrained MPC's,
+on every scenario where the constraints matter."""
+SPEEDUP_CLAIM = 100.0
+"""The paper's 'about 100x faster'; confirmed when the measured ratio is at least half."""
+
+
+def _fmt(value: float, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    return f"{value:.{digits}g}"
+
+
+def _valid_constrained(rows: pd.DataFrame) -> pd.DataFrame:
+    """Complete constrained runs whose every answer passed its checks."""
+    keep = rows["controller_type"].isin(CONSTRAINED_TYPES) & rows["complete"].astype(bool)
+    keep &= (rows["failed_steps"] == 0) & (rows["inaccurate_steps"] == 0)
+    return rows[keep]
+
+
+def _reference(constrained: pd.DataFrame) -> pd.DataFrame:
+    """Per scenario, the constrained MPC row tracking is compared with: `alamir` on
+    quadprog when present (exact active set), else the first valid constrained row."""
+    picks = []
+    for _, group in constrained.groupby("scenario", sort=True):
+        exact = group[(group["controller"] == "alamir") & (group["solver"] == "quadprog")]
+        picks.append((exact if len(exact) else group).iloc[0])
+    return pd.DataFrame(picks)
+
+
+def _total_iae(row: pd.Series, nr: int) -> float:
+    return float(sum(row[f"iae_y{i}"] for i in range(1, nr + 1)))
+
+
+def plant_verdict(rows: pd.DataFrame, nr: int) -> list[str]:
+    """Markdown lines: one paragraph of findings, then one line per claim."""
+    if "controller_type" not in rows:
+        return []
+    constrained = _valid_constrained(rows)
+    relaxed = rows[rows["controller_type"] == "relaxed"]
+    if relaxed.empty:
+        return []
+    lines: list[str] = []
+    fastest, fastest_us = _fastest(constrained)
+    reference = _reference(constrained) if len(constrained) else pd.DataFrame()
+    mattered = _mattered(reference)
+    sentences = []
+    if fastest is not None:
+        sentences.append(
+            f"The fastest constrained backend is `{fastest[0]}` on `{fastest[1]}`, with a "
+            f"timed window of {_fmt(fastest_us)} us (median over scenarios of the run medians)."
+        )
+    else:
+        sentences.append("No constrained MPC run completed without a failed step.")
+    if len(reference):
+        shares = ", ".join(
+            f"`{r['scenario']}` {_fmt(100 * r['active_y_steps'] / r['steps'], 2)} %"
+            for _, r in reference.iterrows()
+        )
+        sentences.append(
+            "Share of steps with an active output constraint in constrained MPC: "
+            f"{shares}; the constraints matter (at least {ACTIVE_SHARE:.0%}) in "
+            f"{len(mattered)} of {len(reference)} scenarios."
+        )
+    claims: list[str] = []
+    for (name, solver), runs in relaxed.groupby(["controller", "solver"], sort=True):
+        sentences.append(_relaxed_sentence(name, solver, runs, reference, fastest_us, nr))
+        claims += _claims(name, solver, runs, reference, mattered, fastest_us, nr)
+    lines += [" ".join(sentences), ""]
+    lines += ["Claims of the paper, judged from these tables (rules in docs/verdict.md):", ""]
+    lines += claims + [""]
+    return lines
+
+
+def _fastest(constrained: pd.DataFrame) -> tuple[tuple[str, str] | None, float]:
+    if constrained.empty:
+        return None, math.nan
+    medians = constrained.groupby(["controller", "solver"])["step_us_median"].median()
+    key = medians.idxmin()
+    return (str(key[0]), str(key[1])), float(medians[key])
+
+
+def _mattered(reference: pd.DataFrame) -> list[str]:
+    if reference.empty:
+        return []
+    share = reference["active_y_steps"] / reference["steps"]
+    return list(reference.loc[share >= ACTIVE_SHARE, "scenario"])
+
+
+def _iae_ratios(runs: pd.DataFrame, reference: pd.DataFrame, nr: int) -> dict[str, float]:
+    """Total IAE relative to constrained MPC per scenario, complete runs only."""
+    ratios = {}
+    ref = {r["scenario"]: _total_iae(r, nr) for _, r in reference.iterrows()}
+    for _, run in runs.iterrows():
+        if bool(run["complete"]) and ref.get(run["scenario"]):
+            ratios[str(run["scenario"])] = _total_iae(run, nr) / ref[run["scenario"]]
+    return ratios
+
+
+def _relaxed_sentence(
+    name: str,
+    solver: str,
+    runs: pd.DataFrame,
+    reference: pd.DataFrame,
+    fastest_us: float,
+    nr: int,
+) -> str:
+    window = float(runs["step_us_median"].median())
+    ratio = fastest_us / window if window > 0 else math.nan
+    iae = _iae_ratios(runs, reference, nr)
+    statuses = ", ".join(f"`{r['scenario']}` {_status(r)}" for _, r in runs.iterrows())
+    iae_text = ", ".join(f"`{s}` {_fmt(v)}" for s, v in iae.items()) if iae else "no complete run"
+    return (
+        f"`{name}` (`{solver}`): timed window {_fmt(window)} us, "
+        f"{_fmt(ratio)} x faster than that backend; total IAE relative to constrained MPC "
+        f"{iae_text}; output violation steps {int(runs['viol_steps_y'].sum())} "
+        f"({int(runs['avoidable_viol_steps_y'].sum())} where the hard-constrained problem "
+        f"was feasible), input violation steps {int(runs['viol_steps_u'].sum())}; "
+        f"status {statuses}."
+    )
+
+
+def _status(row: pd.Series) -> str:
+    if not bool(row["complete"]):
+        done = f"{row['steps']}/{row['steps_requested']} steps"
+        return f"{row['status']} at step {int(row['stop_step'])} ({done})"
+    return str(row["status"])
+
+
+def _claims(
+    name: str,
+    solver: str,
+    runs: pd.DataFrame,
+    reference: pd.DataFrame,
+    mattered: list[str],
+    fastest_us: float,
+    nr: int,
+) -> list[str]:
+    label = f"`{name}` (`{solver}`)"
+    binding = runs[runs["scenario"].isin(mattered)]
+    # 1. Respects the constraints without a QP: any run that is not `ok` refutes it;
+    # runs that are all `ok` confirm it only where the constraints mattered.
+    broken = runs[runs["status"] != "ok"]
+    if len(broken):
+        first = (
+            f"refuted: {len(broken)} of {len(runs)} scenarios end "
+            f"`{'`, `'.join(sorted(set(broken['status'])))}` "
+            f"({int(runs['viol_steps_y'].sum())} output and "
+            f"{int(runs['viol_steps_u'].sum())} input violation steps)"
+        )
+    elif binding.empty:
+        first = "not tested (status `ok`, but no scenario where the constraints matter)"
+    else:
+        first = (
+            f"confirmed: status `ok` on all {len(binding)} scenarios where the constraints matter"
+        )
+    # 2. Tracks as well as constrained MPC.
+    iae = {s: v for s, v in _iae_ratios(runs, reference, nr).items() if s in mattered}
+    missing = [s for s in mattered if s not in iae]
+    if not mattered:
+        second = "not tested (no scenario where the constraints matter)"
+    elif missing:
+        second = f"refuted: no complete run on {', '.join(f'`{s}`' for s in missing)}"
+    else:
+        worst = max(iae, key=iae.__getitem__)
+        verdict = "confirmed" if iae[worst] <= TRACKING_MARGIN else "refuted"
+        second = (
+            f"{verdict}: worst total IAE ratio {_fmt(iae[worst])} on `{worst}` "
+            f"(limit {TRACKING_MARGIN:g})"
+        )
+    # 3. About 100x faster.
+    window = float(runs["step_us_median"].median())
+    ratio = fastest_us / window if window > 0 else math.nan
+    if math.isnan(ratio):
+        third = "not tested (no valid constrained run to compare with)"
+    else:
+        verdict = "confirmed" if ratio >= SPEEDUP_CLAIM / 2 else "refuted"
+        third = (
+            f"{verdict}: {_fmt(ratio)} x the fastest constrained backend "
+            f"(claim ~{SPEEDUP_CLAIM:g} x)"
+        )
+    return [
+        f"- {label}, respects the constraints without a QP: {first}.",
+        f"- {label}, tracks as well as constrained MPC: {second}.",
+        f"- {label}, computes controls about 100x faster: {third}.",
+    ]

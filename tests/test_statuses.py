@@ -1,0 +1,199 @@
+"""Run statuses, the stop row, the timed window and figure failures, on small loops.
+
+References: closed loops whose outcome is derived by hand (a one-state plant
+x+ = a x + b u, y = x), so each status is what the numbers must give.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from test_constrained import TAPE_BOUNDS
+from test_formulation import make_plant
+
+from mpcbench.activity import PlanCheck
+from mpcbench.controllers import constrained
+from mpcbench.controllers.base import StepResult, TwoPhaseStep
+from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
+from mpcbench.formulations.relaxed import READINGS
+from mpcbench.metrics import run_metrics
+from mpcbench.model import Plant
+from mpcbench.report import write_results
+from mpcbench.run import run_study
+from mpcbench.scenario import Scenario
+from mpcbench.simulate import simulate
+from mpcbench.solvers.base import check_solution
+from mpcbench.study import study_from_dict
+from plants import get_plant
+
+
+def one_state(a: float) -> Plant:
+    return make_plant(np.array([[a]]), np.array([[1.0]]), np.array([[1.0]]))
+
+
+def scenario(plant: Plant, w: float, ymax: float, umax: float, seconds: float = 20.0) -> Scenario:
+    bounds = {"ymin": [-ymax], "ymax": [ymax], "umin": [-umax], "umax": [umax]}
+    return Scenario.from_changes("s", plant, seconds, [(0.0, [w])], [(0.0, bounds)])
+
+
+class ZeroInput(TwoPhaseStep):
+    """u = 0 always: an open loop, so an unstable plant leaves its scale."""
+
+    name, solver, N, preview = "zero", "none", 1, False
+
+    def reset(self, x0, u0, w_tilde=None, bounds=None) -> None:
+        self._u = np.zeros(1)
+
+    def compute(self, x, w_tilde, bounds) -> np.ndarray:
+        return self._u
+
+    def finish(self, x, w_tilde, bounds) -> StepResult:
+        return StepResult(self._u)
+
+    def parameters(self) -> dict[str, object]:
+        return {}
+
+
+def test_ok_when_every_step_is_done_within_bounds() -> None:
+    # y -> 0.5 with a = 0.5 needs u = 0.25 in steady state; bounds 1 and 1 never bind.
+    plant = one_state(0.5)
+    traj = simulate(plant, scenario(plant, 0.5, 1.0, 1.0), ConstantWeightMPC(plant, 5, [1], [1]))
+    row = run_metrics(traj)
+    assert (row["status"], row["complete"], row["viol_steps_y"], row["viol_steps_u"]) == (
+        "ok",
+        True,
+        0,
+        0,
+    )
+
+
+def test_violated_when_the_unconstrained_law_breaks_an_input_bound() -> None:
+    # The first move of the unconstrained law towards w = 0.9 is larger than umax = 0.3
+    # (it needs 0.45 in steady state alone): every step done, input bound broken.
+    plant = one_state(0.5)
+    traj = simulate(plant, scenario(plant, 0.9, 1.0, 0.3), ConstantWeightMPC(plant, 5, [10], [1]))
+    row = run_metrics(traj)
+    assert row["status"] == "violated" and row["complete"] and row["viol_steps_u"] > 0
+
+
+def test_diverged_logs_the_state_at_the_stop_and_its_violation() -> None:
+    # a = 2, x0 = 1, u = 0: y(k) = 2^k. The scale is max(1, |w|, bounds) = 2, so the run
+    # stops at the first k with 2^k > 2000, k = 11; row 11 holds y = 2048, far above ymax.
+    plant = one_state(2.0)
+    sc = Scenario.from_changes(
+        "s",
+        plant,
+        20.0,
+        [(0.0, [0.0])],
+        [(0.0, {"ymin": [-2.0], "ymax": [2.0], "umin": [-1.0], "umax": [1.0]})],
+        x0=[1.0],
+    )
+    traj = simulate(plant, sc, ZeroInput())
+    assert traj.run_status == "diverged" and traj.stop_step == 11 and traj.steps == 11
+    assert traj.y[11, 0] == 2048.0 and np.isnan(traj.u[11]).all()
+    row = run_metrics(traj)
+    assert (row["steps"], row["steps_requested"], row["complete"]) == (11, 20, False)
+    # y = 2^k > 2 from k = 2 on, the stop row included: 10 output violation steps.
+    assert row["viol_steps_y"] == 10 and row["max_viol_y"] == 2046.0
+
+
+def test_law_failure_policy_is_checked_before_the_run() -> None:
+    from mpcbench.model import InputError
+
+    plant = one_state(0.5)
+    with pytest.raises(InputError, match="on_law_failure"):
+        RelaxedMPC(plant, 5, 1.0, READINGS["bounded"][0], on_law_failure="retry")
+
+
+# --- the timed window --------------------------------------------------------------------
+
+SLEEP_S = 0.002
+
+
+def _slow(function):
+    def slow(*args, **kwargs):
+        result = function(*args, **kwargs)
+        time.sleep(SLEEP_S)
+        return result
+
+    return slow
+
+
+def _tape_scenario() -> tuple[Plant, Scenario]:
+    plant = get_plant("tape_transport")
+    sc = Scenario.from_changes("s", plant, 2.0, [(0.0, [1.0, 0.05])], [(0.0, TAPE_BOUNDS)])
+    return plant, sc
+
+
+def _constrained(plant: Plant) -> constrained.ConstrainedMPC:
+    from mpcbench import solvers
+    from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
+
+    form = alamir_condensed(plant, AlamirSettings.checked(plant, 10, [10, 100], [1, 1]))
+    return constrained.ConstrainedMPC(plant, form, solvers.make_backend("quadprog"))
+
+
+@pytest.mark.parametrize("family", ["constrained", "relaxed"])
+def test_slow_verification_stays_outside_the_timed_window(monkeypatch, family: str) -> None:
+    # The benchmark's checks (the residual check of constrained MPC; the plan-activity
+    # check both families run) are made 2 ms slower; the timed window must not see it,
+    # and verify_us must.
+    plant, sc = _tape_scenario()
+    build = (
+        (lambda: _constrained(plant))
+        if family == "constrained"
+        else (lambda: RelaxedMPC(plant, 10, 3.7, READINGS["bounded"][0]))
+    )
+    fast = simulate(plant, sc, build(), warmup_steps=2)
+    monkeypatch.setattr(PlanCheck, "crossings", _slow(PlanCheck.crossings))
+    monkeypatch.setattr(constrained, "check_solution", _slow(check_solution))
+    slow = simulate(plant, sc, build(), warmup_steps=2)
+    fast_row, slow_row = run_metrics(fast), run_metrics(slow)
+    assert slow_row["verify_us_median"] >= SLEEP_S * 1e6
+    # Same inputs, and the window stays far below one sleep (it would be >= 2000 us).
+    np.testing.assert_array_equal(fast.u, slow.u)
+    assert slow_row["step_us_median"] < min(500.0, 3 * fast_row["step_us_median"] + 50.0)
+
+
+# --- figures -------------------------------------------------------------------------------
+
+
+def test_a_figure_that_cannot_be_drawn_loses_no_table(tmp_path: Path) -> None:
+    # matplotlib parses '$...$' in labels as mathtext; this unit is invalid mathtext, so
+    # drawing the figure raises. The tables, the trajectories and the manifest are written,
+    # and the failure is recorded in the summary and the manifest.
+    study = study_from_dict(
+        {
+            "name": "badfigure",
+            "plant": {
+                "name": "one",
+                "A": [[0.5]],
+                "B": [[1.0]],
+                "C": [[1.0]],
+                "Ts": 1.0,
+                "output_units": ["$\\undefinedcommand$"],
+            },
+            "controllers": [{"type": "unconstrained", "N": 3, "q": [1.0], "r": [1.0]}],
+            "scenarios": [
+                {
+                    "name": "s",
+                    "duration_s": 5.0,
+                    "reference": [{"t": 0.0, "w": [0.5]}],
+                    "bounds": [{"t": 0.0, "ymin": [-1], "ymax": [1], "umin": [-1], "umax": [1]}],
+                }
+            ],
+        }
+    )
+    out = write_results(study, run_study(study, log=False), tmp_path / "badfigure")
+    assert pd.read_csv(out / "metrics.csv")["status"].tolist() == ["ok"]
+    assert (out / "trajectories" / "one__s__unconstrained__closed-form.csv").is_file()
+    assert list((out / "figures").iterdir()) == []
+    summary = (out / "summary.md").read_text()
+    assert "Figures that could not be drawn" in summary and "ValueError" in summary
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["figure_failures"][0][0] == "one__s__unconstrained__closed-form.png"
