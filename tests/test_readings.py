@@ -90,7 +90,8 @@ def jet_readings(tmp_path_factory: pytest.TempPathFactory) -> Path:
         for c in study.controllers
         if c.name in keep
     )
-    study = replace(study, controllers=controllers)
+    # The paper scenario only (paper_jet.toml has more): one metrics row per controller.
+    study = replace(study, controllers=controllers, scenarios=study.scenarios[:1])
     out = tmp_path_factory.mktemp("readings") / "readings_jet"
     return write_results(study, run_study(study, log=False), out)
 

@@ -1,0 +1,109 @@
+"""Constraint activity, active constraints and avoidable violations.
+
+References: the independent eq. 13/14 of tests/reference.py for the unconstrained plan;
+outputs that sit on their bound in closed loop for active constraints; one-state loops
+worked out by hand for the avoidable-violation count.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from reference import eq13
+from test_constrained import _output_bound_scenario, _run
+from test_formulation import make_plant
+from test_statuses import ZeroInput
+
+from mpcbench.activity import avoidable_violation_steps
+from mpcbench.controllers.relaxed import ConstantWeightMPC
+from mpcbench.metrics import run_metrics
+from mpcbench.scenario import Scenario
+from mpcbench.simulate import simulate
+from mpcbench.study import load_study
+from plants import get_plant
+
+STUDIES = Path(__file__).resolve().parent.parent / "studies"
+BINDING = {
+    "paper_tape.toml": ("tension_floor", "tension_ceiling"),
+    "paper_jet.toml": ("bank_overshoot", "yaw_window"),
+}
+"""The scenarios added so that output bounds bind (their study files say how)."""
+
+
+@pytest.mark.parametrize(
+    ("file", "scenario"), [(f, s) for f, names in BINDING.items() for s in names]
+)
+def test_new_scenarios_make_output_bounds_bind(file: str, scenario: str) -> None:
+    pytest.importorskip("quadprog")
+    study = load_study(STUDIES / file)
+    assert not study.warnings, "every reference is reachable inside the bounds active then"
+    sc = next(s for s in study.scenarios if s.name == scenario)
+    spec = next(c for c in study.controllers if c.name == "alamir")
+    N, q = spec.settings["N"], spec.settings["q"]
+    row = run_metrics(_run(study.plant, sc, "alamir", N, q, "quadprog"))
+    assert row["failed_steps"] == 0
+    assert row["active_y_steps"] >= 0.10 * row["steps"]
+    # The unconstrained plan of the same cost crosses an output bound somewhere too.
+    assert row["plan_breaks_y_steps"] > 0
+
+
+def test_plan_crossings_match_an_independent_unconstrained_plan() -> None:
+    # Source: tests/reference.py eq. 13/14 (explicit sums, no mpcbench code): the whole
+    # u~* = -H^-1 (F1 x + F2 w~ + F3 u_p) from each logged state, its predicted outputs by
+    # matrix powers, compared with the bounds of that step (1e-6 (1 + |b|) tolerance).
+    study = load_study(STUDIES / "paper_tape.toml")
+    plant, sc = study.plant, next(s for s in study.scenarios if s.name == "tension_floor")
+    N, q, r = 10, [10.0, 100.0], [1.0, 1.0]
+    traj = simulate(plant, sc, ConstantWeightMPC(plant, N, q, r))
+    H, F1, F2, F3 = eq13(plant.A, plant.B, plant.C, N, q, r)
+    A, B, C = plant.A, plant.B, plant.C
+    expected_y = expected_u = 0
+    for k in range(traj.steps):
+        u_p = sc.u0 if k == 0 else traj.u[k - 1]
+        w = sc.preview(k, N, False).reshape(-1)
+        plan = -np.linalg.solve(H, F1 @ traj.x[k] + F2 @ w + F3 @ u_p).reshape(N, -1)
+        x, ys = traj.x[k], []
+        for u in plan:
+            x = A @ x + B @ u
+            ys.append(C @ x)
+        ys = np.array(ys)
+
+        def broken(v, lo, hi):
+            tol_hi, tol_lo = 1e-6 * (1 + np.abs(hi)), 1e-6 * (1 + np.abs(lo))
+            return bool(((v - hi > tol_hi) | (lo - v > tol_lo)).any())
+
+        expected_y += broken(ys, traj.ymin[k], traj.ymax[k])
+        expected_u += broken(plan, traj.umin[k], traj.umax[k])
+    row = run_metrics(traj)
+    assert (row["plan_breaks_y_steps"], row["plan_breaks_u_steps"]) == (expected_y, expected_u)
+    assert expected_y > 0 and expected_u > 0
+
+
+def test_active_output_rows_where_the_output_rides_its_bound() -> None:
+    # The speed reference 1.5 lies above the speed bound 1.2 from t = 1 s: the output
+    # rides on the bound (tests/test_constrained.py checks that), so from k = 11 the
+    # applied plan has an active output row; before t = 1 s the bound 4 is far away.
+    pytest.importorskip("quadprog")
+    plant = get_plant("tape_transport")
+    traj = _run(plant, _output_bound_scenario(plant), "alamir", 10, [10.0, 100.0], "quadprog")
+    active = traj.extras["active_y"]
+    assert np.all(active[11:] == 1.0)
+    assert np.all(active[:1] == 0.0)
+
+
+def test_avoidable_violations_by_hand() -> None:
+    # x+ = 0.5 x + u, y = x, x0 = 3, u = 0: y = 3, 1.5, 0.75, ... ; |y| <= 1.
+    # Step 0's input leads to y(1) = 1.5 > 1. With |u| <= 0.1 no input keeps y(1) = 1.5 + u
+    # inside (infeasible: not avoidable); with |u| <= 1, u = -0.5 would have (avoidable).
+    # Later steps lead to y <= 0.75: no violation.
+    plant = make_plant(np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]))
+    counts = []
+    for umax in (0.1, 1.0):
+        bounds = {"ymin": [-1.0], "ymax": [1.0], "umin": [-umax], "umax": [umax]}
+        sc = Scenario.from_changes("s", plant, 6.0, [(0.0, [0.0])], [(0.0, bounds)], x0=[3.0])
+        traj = simulate(plant, sc, ZeroInput())
+        assert run_metrics(traj)["viol_steps_y"] == 2  # rows 0 and 1 (y = 3, 1.5)
+        counts.append(avoidable_violation_steps(traj, 1))
+    assert counts == [0, 1]
