@@ -15,9 +15,10 @@ audit (one relaxed law, constrained baselines with one solver each) and the swee
 - same_instant: every bound change of the scenario moved to the nearest reference
   change, so bounds and references change together.
 
-Each run's row says whether it stayed bounded (not diverged) and within bounds (no
-violation above 1e-6), and its tracking cost relative to the first constrained
-baseline on the same variant: the mean over outputs of IAE / IAE of that baseline.
+Each run's row says whether it stayed bounded (every step done with a finite law:
+status `ok` or `violated`) and within bounds (status `ok`), and its tracking cost
+relative to the first constrained baseline on the same variant: the mean over outputs
+of IAE / IAE of that baseline.
 """
 
 from __future__ import annotations
@@ -36,10 +37,10 @@ from mpcbench.model import InputError, Plant
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
 from mpcbench.study import ControllerSpec, Study, load_study
+from mpcbench.tolerance import VIOLATION_RTOL
 
 FIELDS = {"name", "kind", "description", "study", "relaxed", "constrained", "sweeps"}
 SWEEPS = {"alpha", "N", "noise", "mismatch", "same_instant"}
-VIOLATION_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -215,10 +216,9 @@ def run_robustness(spec: Robustness, log: bool = True) -> pd.DataFrame:
                     "solver": m["solver"],
                     "status": m["status"],
                     "steps": m["steps"],
-                    "bounded": m["status"] == "ok",
-                    "within_bounds": m["status"] == "ok"
-                    and m["max_viol_y"] <= VIOLATION_TOL
-                    and m["max_viol_u"] <= VIOLATION_TOL,
+                    # every step done with a finite law; and, besides, within bounds
+                    "bounded": m["status"] in ("ok", "violated"),
+                    "within_bounds": m["status"] == "ok",
                     "max_viol_y": m["max_viol_y"],
                     "max_viol_u": m["max_viol_u"],
                     **{k: v for k, v in m.items() if k.startswith("iae_y")},
@@ -264,8 +264,9 @@ def summary_markdown(spec: Robustness, frame: pd.DataFrame) -> str:
         spec.description,
         "",
         f"Base study `{spec.study.name}` (scenario `{spec.study.scenarios[0].name}`). "
-        "Bounded: the run did not diverge. Within bounds: no output or input violation "
-        f"above {VIOLATION_TOL:g} (true outputs, also under noise). Relative cost: mean "
+        "Bounded: every step done with finite weights and inputs (status `ok` or "
+        "`violated`). Within bounds: status `ok`, no output or input beyond "
+        f"{VIOLATION_RTOL:g} x (1 + |bound|) (true outputs, also under noise). Relative cost: mean "
         f"over outputs of IAE / IAE of `{base}` on the same variant (median over the "
         "bounded runs).",
         "",

@@ -95,7 +95,8 @@ def test_lean_data_equal_the_casadi_function(kind: str, plant_name: str) -> None
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_non_finite_parameters_give_the_functions_values(kind: str) -> None:
-    # inf bounds (what reset uses without bounds) and NaN data go through the Function.
+    # inf bounds (what reset uses without bounds) and NaN data: `exact` gives the
+    # Function's values; the lean map gives data that check_step_data rejects.
     formulation = _built(kind, "tape_transport")
     lean, ref = formulation.step_data(), formulation.step_data(lean=False)
     rng = np.random.default_rng(5)
@@ -103,7 +104,9 @@ def test_non_finite_parameters_give_the_functions_values(kind: str) -> None:
     for index, value in ((4, -np.inf), (5, np.inf), (6, -np.inf), (3, np.nan)):
         bad = [p.copy() for p in params]
         bad[index][0] = value
-        _assert_same_data(lean(*bad), ref(*bad))
+        _assert_same_data(lean.exact(*bad), ref(*bad))
+        with np.errstate(invalid="ignore"):
+            assert check_step_data(formulation.shape, lean(*bad)) != ""
         _assert_same_data(lean(*params), ref(*params))  # and back to the affine map
 
 

@@ -84,13 +84,18 @@ class ConstrainedMPC(TwoPhaseStep):
         if bounds is None:
             inf_y, inf_u = np.full(self.plant.nr, np.inf), np.full(self.plant.nu, np.inf)
             bounds = Bounds(-inf_y, inf_y, -inf_u, inf_u)
-        first = self._data(self._x_prev, w_tilde, bounds)
+        first = self._data(self._x_prev, w_tilde, bounds, exact=True)
         start = time.perf_counter()
         self.backend.setup(self.formulation.shape, first)
         self.setup_s = time.perf_counter() - start
 
-    def _data(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> QPStep:
-        return self._step_data(
+    def _data(
+        self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds, exact: bool = False
+    ) -> QPStep:
+        """The step's QP data; `exact` (setup, where bounds may be infinite) evaluates the
+        CasADi Function itself instead of the affine map."""
+        call = self._step_data.exact if exact else self._step_data
+        return call(
             x,
             self._x_prev,
             self._u_prev,

@@ -10,7 +10,6 @@ default as the exact affine map out = M p + c taken from that Function once.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -126,13 +125,14 @@ class StepData:
     """A formulation's per-step QP data, from its step Function p -> (f, lower, upper, lb, ub).
 
     Lean (default): one `np.concatenate` packs the parameters into a preallocated
-    [p; 1]; p' p (one dot) tells that p is finite; one matrix-vector product with
-    `AffineStep.M` writes every output into one preallocated buffer. The QPStep returned
-    is the same object at every call, its arrays views into that buffer
-    (`QPStep.in_buffer`): it holds this call's data until the next call, so use it
-    (solve, check) before asking for the next step. Parameters that are not all finite
-    (infinite bounds at reset, NaN data) fall back to the Function itself, written into
-    the same buffer, so inf and NaN come out exactly as CasADi gives them.
+    [p; 1]; one matrix-vector product with `AffineStep.M` writes every output into one
+    preallocated buffer. The QPStep returned is the same object at every call, its arrays
+    views into that buffer (`QPStep.in_buffer`): it holds this call's data until the next
+    call, so use it (solve, check) before asking for the next step. The map is exact for
+    finite p; a non-finite p gives non-finite data (NaN where the Function may give inf),
+    which `check_step_data` rejects after the timed window. `exact` writes the Function's
+    own values into the same buffer, for parameters that may be infinite (setup without
+    bounds).
 
     lean=False: the reference path, the Function through a bound CasADi buffer, its
     outputs copied into a new QPStep at every call.
@@ -159,20 +159,21 @@ class StepData:
             assert self._call is not None
             f, lower, upper, lb, ub = (v.copy() for v in self._call(*params))
             return QPStep(f=f, lower=lower, upper=upper, lb=lb, ub=ub)
-        p = self._p
         np.concatenate(params, out=self._params)
-        if math.isfinite(np.dot(p, p)):  # p' p: inf or NaN iff some p_i is (or p' p > 1e308)
-            np.dot(self.affine.M, p, out=self._buffer)
-        else:
-            self._exact(params)
+        np.dot(self.affine.M, self._p, out=self._buffer)
         return self._step
 
-    def _exact(self, params: tuple[np.ndarray, ...]) -> None:
+    def exact(self, *params: np.ndarray) -> QPStep:
+        """The Function's own values (inf and NaN as CasADi gives them), in the same
+        buffer and QPStep as the lean map uses."""
+        if not self.lean:
+            return self(*params)
         if self._call is None:
             self._call = BufferedFunction(self._function)
         outputs = self._call(*params)  # in the Function's order: f, lower, upper, lb, ub
         for name, value in zip(("f", "lower", "upper", "lb", "ub"), outputs, strict=True):
             getattr(self._step, name)[:] = value
+        return self._step
 
 
 def parameter_symbols(plant: Plant, N: int) -> dict[str, ca.SX]:
