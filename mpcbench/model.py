@@ -1,4 +1,4 @@
-"""Plants as named discrete LTI systems, and the stacked prediction matrices of PAPER.md 1."""
+"""Plants as named discrete LTI systems, and the stacked prediction matrices (eqs. 8-12)."""
 
 from __future__ import annotations
 
@@ -132,7 +132,7 @@ def zoh(Ac: np.ndarray, Bc: np.ndarray, Cc: np.ndarray, Ts: float) -> tuple[np.n
 
 @dataclass(frozen=True)
 class Prediction:
-    """Stacked predictions over k+1..k+N (PAPER.md 1): x~ = Phi x + Psi u~.
+    """Stacked predictions over k+1..k+N (the paper's eqs. 8-12): x~ = Phi x + Psi u~.
 
     `CPhi`, `CPsi` are the output predictions, `D` the move-difference matrix with
     D u~ = [u(k); u(k+1) - u(k); ...]. All are constant for a plant and horizon.

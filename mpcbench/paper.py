@@ -1,4 +1,4 @@
-"""Values the paper reports (PAPER.md 5-6), kept as data so reports can print them beside ours.
+"""Values the paper reports (its sections 5-6), kept as data so reports print them beside ours.
 
 They are the paper's numbers, from MATLAB on 2019 hardware; nothing here is ours.
 """

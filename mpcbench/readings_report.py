@@ -1,4 +1,4 @@
-"""The readings audit table of a `summary = "readings"` study (issue 4).
+"""The readings audit table of a `summary = "readings"` study.
 
 One row per named reading: bounded or diverged, overshoot and settling beside the
 paper's reported values, IAE, violations, the S_N range beside the paper's figure, and

@@ -1,4 +1,4 @@
-"""Write a study's results (DESIGN.md results contract), all or nothing.
+"""Write a study's results (the results contract of docs/metrics.md), all or nothing.
 
 Everything goes to a temporary folder beside the target, which then replaces
 `results/<study>/` in one rename, so an interrupted study never leaves a

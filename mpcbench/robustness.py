@@ -1,4 +1,4 @@
-"""Robustness audit (issue 4): the relaxed law and the constrained baselines under
+"""Robustness audit: the relaxed law and the constrained baselines under
 parameter sweeps, noise, model mismatch and bound changes, on a paper study's scenario.
 
 A robustness file (`kind = "robustness"`) names a base study, the controllers of it to

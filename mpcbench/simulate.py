@@ -21,7 +21,7 @@ DIVERGENCE_FACTOR = 1e3
 
 @dataclass
 class Trajectory:
-    """Per-step record of one run (the trajectory contract of DESIGN.md).
+    """Per-step record of one run (the trajectory contract of docs/metrics.md).
 
     Row k holds x(k), y(k) = C x(k), the reference w(k) and bounds active at k, the
     input u(k) applied on [t_k, t_k + Ts), the weights the law used, S_N of eq. 23,

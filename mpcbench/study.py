@@ -28,7 +28,7 @@
     Nc = 10                             # wang: control horizon (default N); dumin, dumax
     [controllers.solver_options.osqp]   # a backend's own options (tolerances, limits)
     eps_abs = 1e-9
-    [timing]                            # optional (DESIGN.md timing protocol)
+    [timing]                            # optional (docs/timing.md)
     warmup_steps = 5                    # untimed steps before each recorded run
     repeat = 1                          # record each run K times; spread in metrics.csv
     [[scenarios]]
@@ -171,7 +171,7 @@ class Study:
     warnings: tuple[str, ...] = field(default_factory=tuple)
     timing: Timing = field(default_factory=lambda: Timing())
     summary: str = "default"
-    """'readings': summary.md opens with the readings audit table (issue 4)."""
+    """'readings': summary.md opens with the readings audit table."""
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,5 @@
 """Independent numpy references for the tests: eq. 13 and eq. 14 of the paper, written
-from PAPER.md section 2 with explicit block selectors, sharing no code with mpcbench."""
+from the paper's eqs. 8-15 with explicit block selectors, sharing no code with mpcbench."""
 
 from __future__ import annotations
 

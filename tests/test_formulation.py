@@ -43,7 +43,7 @@ CASES = [(2, 1, 1, 1), (3, 2, 2, 10), (4, 2, 2, 20), (5, 3, 2, 6), (3, 1, 3, 4),
 
 @pytest.mark.parametrize(("n", "nu", "nr", "N"), CASES)
 def test_qp_terms_equal_eq13(n: int, nu: int, nr: int, N: int) -> None:
-    # Source: eq. 13 (PAPER.md section 2), evaluated by tests/reference.py in numpy.
+    # Source: eq. 13 (the paper's section 2), evaluated by tests/reference.py in numpy.
     rng = np.random.default_rng(100 * n + 10 * nu + N)
     A, B, C = random_plant(rng, n, nu, nr)
     q, r = rng.uniform(0.1, 50.0, nr), rng.uniform(0.1, 5.0, nu)
@@ -71,7 +71,7 @@ def test_cost_is_the_quadratic_form_of_eq13() -> None:
     assert delta == pytest.approx(0.5 * U @ H @ U + (F1 @ x + F2 @ W + F3 @ up) @ U, rel=1e-10)
 
 
-# Hand-worked point (PAPER.md eqs. 18-21, causal indexing), alpha = 2:
+# Hand-worked point (the paper's eqs. 18-21, causal indexing), alpha = 2:
 #   y(k) = 0.5, y(k-1) = 0.3   -> y^ = 0.7; w = 1.0; y in [-1, 1]
 #   distance(y^) = min(|0.7 - 1|, |0.7 + 1|) = 0.3 -> sigma = 2 + 0.3/0.3 = 3
 #   u(k-1) = 0.4, u(k-2) = 0.2, u(k-3) = 0.1 -> u^ = 0.6, du^ = 0.2, du^p = 0.1

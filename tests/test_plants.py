@@ -25,7 +25,7 @@ def van_loan_zoh(Ac: np.ndarray, Bc: np.ndarray, Ts: float) -> tuple[np.ndarray,
 
 
 def test_747_matches_the_published_matrices() -> None:
-    # Source: the paper's eq. 24 (PAPER.md 5.2), Mach 0.8, 40,000 ft.
+    # Source: the paper's eq. 24 (section 5.2), Mach 0.8, 40,000 ft.
     published_A = [
         [-0.0558, -0.9968, 0.0802, 0.0415],
         [0.598, -0.115, -0.0318, 0],

@@ -1,4 +1,4 @@
-"""Readings of the relaxed weights (PAPER.md 3) on points worked out by hand, and the
+"""Readings of the relaxed weights (the paper's section 3) on points worked out by hand, and the
 readings audit study.
 
 Hand computations, nr = nu = 1, ymin = 0, ymax = 2, umin = -1, umax = 1, alpha = 1,

@@ -1,4 +1,4 @@
-"""Timing protocol (DESIGN.md): warm-up steps, --repeat K, pooled statistics.
+"""Timing protocol (docs/timing.md): warm-up steps, --repeat K, pooled statistics.
 
 These tests check the bookkeeping, not speeds: no timed assertion is made.
 """

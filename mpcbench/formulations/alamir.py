@@ -1,4 +1,4 @@
-"""Alamir-style constrained MPC (PAPER.md section 4, [7]): the cost of eq. 13 with
+"""Alamir-style constrained MPC (the paper's section 4, its ref. [7]): the cost of eq. 13 with
 constant diagonal Q, R, condensed in the input sequence u~.
 
 Hard input bounds are the box; output bounds over k+1..k+N are rows C Phi x + C Psi u~.

@@ -1,4 +1,4 @@
-"""The paper's relaxed-cost MPC, built symbolically in CasADi (PAPER.md 2-3).
+"""The paper's relaxed-cost MPC, built symbolically in CasADi (the paper's eqs. 8-21).
 
 `cost_function` writes J of eqs. 8-12 as a sum over the horizon; `qp_terms`
 differentiates it to obtain H, F1, F2, F3 (eq. 13) so the closed forms are
@@ -22,7 +22,9 @@ CRule = Literal["paired", "max"]
 
 @dataclass(frozen=True)
 class Reading:
-    """One interpretation of the points PAPER.md 3 leaves open. Defaults are the literal text."""
+    """One interpretation of the points the paper's section 3 leaves open.
+
+    Defaults are the literal text."""
 
     q_form: QForm = "exp-product"
     """'exp-product': q = e^(sigma c) (literal eq. 20); 'exp-times-c': q = e^sigma * c."""
@@ -167,7 +169,7 @@ def _distance(v: ca.SX, vmin: ca.SX, vmax: ca.SX, reading: Reading) -> ca.SX:
 
 
 def weights_function(nr: int, nu: int, reading: Reading) -> ca.Function:
-    """Eqs. 18-21 in causal indexing (PAPER.md 3, reading 2).
+    """Eqs. 18-21 in causal indexing (reading `previous_increment`).
 
     At instant k the controller knows y(k), y(k-1) and the applied u(k-1), u(k-2),
     u(k-3). Then y^ = 2 y(k) - y(k-1), u^ = 2 u(k-1) - u(k-2), du^ = u(k-1) - u(k-2).

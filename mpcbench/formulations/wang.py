@@ -1,4 +1,4 @@
-"""Wang's delta-u MPC (PAPER.md section 4, [31]; Wang 2009, ch. 1-2).
+"""Wang's delta-u MPC (the paper's section 4, its ref. [31]; Wang 2009, ch. 1-2).
 
 Augmented model with an embedded integrator, x_a(k) = [x(k) - x(k-1); y(k)]:
 
