@@ -43,7 +43,7 @@ def test_new_scenarios_make_output_bounds_bind(file: str, scenario: str) -> None
     spec = next(c for c in study.controllers if c.name == "alamir")
     N, q = spec.settings["N"], spec.settings["q"]
     row = run_metrics(_run(study.plant, sc, "alamir", N, q, "quadprog"))
-    assert row["failed_steps"] == 0
+    assert row["status"] == "ok" and row["failed_steps"] == 0
     assert row["active_y_steps"] >= 0.10 * row["steps"]
     # The unconstrained plan of the same cost crosses an output bound somewhere too.
     assert row["plan_breaks_y_steps"] > 0

@@ -39,7 +39,7 @@ class AlamirSettings:
     slack_l1: float = 1e4
     """Exact-penalty weight on sum(s); above the largest output multiplier the soft
     problem has the hard problem's solution whenever that one is feasible."""
-    slack_l2: float = 1.0
+    slack_l2: float = 1e5
     """Quadratic weight on s's (> 0 keeps H positive definite for every backend)."""
 
     @classmethod

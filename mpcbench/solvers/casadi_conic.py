@@ -74,8 +74,13 @@ DEFAULTS: dict[str, dict[str, object]] = {
         "inf": 1e4,
     },
     "piqp": {
-        "eps_abs": 1e-10,
-        "eps_rel": 1e-10,
+        # PIQP stops on its residuals and on its own duality-gap test (left at PIQP's
+        # defaults: this interface passes only eps_abs, eps_rel and max_iter). At 1e-10
+        # it stopped early enough to end 3.8e-5 from quadprog in u on the tape's
+        # tension_floor scenario (a tension row active); 1e-12 / 1e-13 solves every
+        # step of the paper studies and agrees to 1.9e-6 (1e-12 / 1e-12: 9.2e-6).
+        "eps_abs": 1e-12,
+        "eps_rel": 1e-13,
         "max_iter": 500,
     },
 }

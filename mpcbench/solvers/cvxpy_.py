@@ -37,9 +37,12 @@ SOLVERS: dict[str, tuple[str, dict[str, object]]] = {
     ),
     "cvxpy-clarabel": (
         "CLARABEL",
-        # 1e-10 made Clarabel fail (SolverError) on 2 of the 250 Wang steps of the 747
-        # study; 1e-9 solved all and agrees with quadprog to 2e-7 in closed loop.
-        {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9, "max_iter": 200},
+        # tol_feas = 1e-10 made Clarabel fail (SolverError) on 2 of the 250 Wang steps of
+        # the 747 study; 1e-9 solves all. Clarabel stops when gap_abs < tol_gap_abs OR
+        # gap_rel < tol_gap_rel: at 1e-9 / 1e-9 the relative test let it stop with an
+        # active tension row 1.6e-5 from quadprog in u (tape, tension_ceiling); at
+        # 1e-10 / 1e-12 every paper-study row agrees to 9e-8, one more iteration or so.
+        {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-12, "tol_feas": 1e-9, "max_iter": 200},
     ),
 }
 

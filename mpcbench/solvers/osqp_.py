@@ -3,15 +3,22 @@
 Choices: the box is stacked under the rows as `[A; I]`, so one `update(q, l, u)` per step
 pushes everything that changes and the KKT factorisation from `setup` is reused. The
 tolerances default far below OSQP's own (1e-3) so its answers are comparable with the
-active-set solvers (1e-10: at 1e-9 the soft-output 747 problem, whose exact-penalty term
-1e4 sum(s) sets the relative scale, ended 1.35e-5 from quadprog in u; at 1e-10, 6.8e-7).
-Polishing is off: it prints, changes the iteration count, and on that soft problem moved
-u by 0.18 from quadprog's answer. `adaptive_rho_interval` is fixed so rho updates depend
-on iterations, not on measured setup time, and runs are reproducible. Warm start uses the
-previous (x, y); a cold backend turns `warm_starting` off so every solve starts from
-zero (rho as adapted by earlier solves is kept either way, as OSQP does). OSQP's y for
-`[A; I]` already follows `P x + q + A' y = 0`, so its first m entries are our y and the
-last n our z.
+active-set solvers (1e-10: in the soft-output problems the exact-penalty term 1e4 sum(s)
+sets the relative scale of the dual residual; every alamir, alamir-soft and wang row of
+the paper studies then ends within 8e-7 of alamir on quadprog in u, at 1e-9 within 5e-6).
+The soft problems take at most ~8e3 iterations (mean <= 1.5e3 on the 747) only because
+of the formulation's slack_l2 = 1e5: with slack_l2 = 1, adaptive rho swung between 1e-3
+and 1 at every update, up to 1e5 iterations a step did not reach 1e-5 in u, and no
+setting tried (rho fixed 1e-4..100 or adaptive with intervals 25..1000, scaling 0..50,
+alpha, sigma, polishing) gave both 1e-5 agreement and fewer than ~2e4 iterations per
+step on the 747 (rho = 3e-3 fixed: 7.7e-6 but ~2e4 iterations every step).
+Polishing is off: it prints a line per solve, changes the iteration count, and with
+looser eps does not keep the margin (eps 1e-6 plus polishing: 7.5e-6 off in u).
+`adaptive_rho_interval` is fixed so rho updates depend on iterations, not on measured
+setup time, and runs are reproducible. Warm start uses the previous (x, y); a cold
+backend turns `warm_starting` off so every solve starts from zero (rho as adapted by
+earlier solves is kept either way, as OSQP does). OSQP's y for `[A; I]` already follows
+`P x + q + A' y = 0`, so its first m entries are our y and the last n our z.
 """
 
 from __future__ import annotations

@@ -8,7 +8,8 @@ both with our sign (`H x + g + C' z_rows + z_box = 0`, positive at an upper boun
 Infinite bounds are clipped to ±sqrt(DBL_MAX), ProxQP's own stand-in for a missing bound
 (`helpers::infinite_bound`, also used to clip bounds in its duality gap), so no inf
 reaches its arithmetic. eps_rel is 0 so eps_abs alone decides (as in ProxQP's
-benchmarks), and the infeasibility tolerances are tightened to match (see DEFAULTS).
+benchmarks), the duality gap is checked as well (|gap| <= 1e-8), and the infeasibility
+tolerances are tightened to match (see DEFAULTS).
 Warm start reuses the previous primal-dual result (and ProxQP's mu/rho with it); cold
 start uses no initial guess. The first solve after setup is cold either way, because
 proxsuite 0.8.0 segfaults on WARM_START_WITH_PREVIOUS_RESULT when update() runs before
@@ -34,7 +35,13 @@ DEFAULTS: dict[str, object] = {
     # large data changes (mu_in carried over from the last solve had fallen to ~1e-7).
     "eps_primal_inf": 1e-9,
     "eps_dual_inf": 1e-9,
-    "check_duality_gap": False,
+    # The duality gap is checked too: on residuals alone ProxQP stopped 1.3e-5 from
+    # quadprog in u on the 747's bank_overshoot scenario (an output row active). With
+    # |gap| <= 1e-8 every paper-study row agrees to 2e-7 at the same step times;
+    # 1e-9 agrees to 4e-8 but doubles the soft 747 yaw_window's median step time.
+    "check_duality_gap": True,
+    "eps_duality_gap_abs": 1e-8,
+    "eps_duality_gap_rel": 0.0,
     "compute_timings": False,
 }
 
