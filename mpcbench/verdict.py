@@ -131,8 +131,9 @@ def _relaxed_sentence(
     statuses = ", ".join(f"`{r['scenario']}` {_status(r)}" for _, r in runs.iterrows())
     iae_text = ", ".join(f"`{s}` {_fmt(v)}" for s, v in iae.items()) if iae else "no complete run"
     return (
-        f"`{name}` (`{solver}`): timed window {_fmt(window)} us, "
-        f"{_fmt(ratio)} x faster than that backend; total IAE relative to constrained MPC "
+        f"`{name}` (`{solver}`): timed window {_fmt(window)} us, speed ratio "
+        f"{_fmt(ratio)} (that backend's window over this one: above 1 is faster); total "
+        "IAE relative to constrained MPC "
         f"{iae_text}; output violation steps {int(runs['viol_steps_y'].sum())} "
         f"({int(runs['avoidable_viol_steps_y'].sum())} where the hard-constrained problem "
         f"was feasible), input violation steps {int(runs['viol_steps_u'].sum())}; "
@@ -196,8 +197,8 @@ def _claims(
     else:
         verdict = "confirmed" if ratio >= SPEEDUP_CLAIM / 2 else "refuted"
         third = (
-            f"{verdict}: {_fmt(ratio)} x the fastest constrained backend "
-            f"(claim ~{SPEEDUP_CLAIM:g} x)"
+            f"{verdict}: speed ratio {_fmt(ratio)} against the fastest constrained backend "
+            f"(claim ~{SPEEDUP_CLAIM:g}, confirmed from {SPEEDUP_CLAIM / 2:g})"
         )
     return [
         f"- {label}, respects the constraints without a QP: {first}.",

@@ -1,0 +1,115 @@
+"""The verdict paragraph is computed from the metrics table (rules in docs/verdict.md).
+
+Reference: small metrics tables written by hand, whose verdict follows from the rules.
+"""
+
+from __future__ import annotations
+
+import pandas as pd
+
+from mpcbench.verdict import plant_verdict
+
+
+def _row(controller: str, ctype: str, solver: str, scenario: str, **values: object) -> dict:
+    row = {
+        "controller": controller,
+        "controller_type": ctype,
+        "solver": solver,
+        "scenario": scenario,
+        "status": "ok",
+        "complete": True,
+        "steps": 100,
+        "steps_requested": 100,
+        "stop_step": None,
+        "failed_steps": 0,
+        "inaccurate_steps": 0,
+        "iae_y1": 1.0,
+        "viol_steps_y": 0,
+        "viol_steps_u": 0,
+        "avoidable_viol_steps_y": 0,
+        "active_y_steps": 0,
+        "step_us_median": 10.0,
+    }
+    return row | values
+
+
+def _table(relaxed: list[dict]) -> pd.DataFrame:
+    # Constrained MPC: quadprog (30 us) and daqp (10 us, the fastest); in `binding` an
+    # output constraint is active on 20 of 100 steps, in `free` on none.
+    rows = []
+    for scenario, active in (("binding", 20), ("free", 0)):
+        for solver, us in (("quadprog", 30.0), ("daqp", 10.0)):
+            rows.append(
+                _row("alamir", "alamir", solver, scenario, active_y_steps=active, step_us_median=us)
+            )
+    return pd.DataFrame(rows + relaxed)
+
+
+def test_a_fast_accurate_law_within_bounds_is_confirmed_on_every_claim() -> None:
+    # 0.1 us against daqp's 10 us: ratio 100 >= 50; IAE 1.05 <= 1.1 x; every run ok.
+    relaxed = [
+        _row("relaxed", "relaxed", "closed-form", s, iae_y1=1.05, step_us_median=0.1)
+        for s in ("binding", "free")
+    ]
+    text = "\n".join(plant_verdict(_table(relaxed), nr=1))
+    assert "`alamir` on `daqp`, with a timed window of 10 us" in text
+    assert "in 1 of 2 scenarios" in text
+    assert "respects the constraints without a QP: confirmed" in text
+    assert "tracks as well as constrained MPC: confirmed: worst total IAE ratio 1.05" in text
+    assert "about 100x faster: confirmed: speed ratio 100" in text
+
+
+def test_violations_slowness_and_poor_tracking_refute_the_claims() -> None:
+    # 20 us against 10 us: ratio 0.5; IAE 3 x on `binding`, where it also violates.
+    relaxed = [
+        _row(
+            "relaxed",
+            "relaxed",
+            "closed-form",
+            "binding",
+            status="violated",
+            iae_y1=3.0,
+            viol_steps_y=7,
+            avoidable_viol_steps_y=5,
+            step_us_median=20.0,
+        ),
+        _row("relaxed", "relaxed", "closed-form", "free", step_us_median=20.0),
+    ]
+    text = "\n".join(plant_verdict(_table(relaxed), nr=1))
+    assert "respects the constraints without a QP: refuted: 1 of 2 scenarios end `violated`" in text
+    assert "(7 output and 0 input violation steps)" in text
+    assert "5 where the hard-constrained problem was feasible" in text
+    assert (
+        "tracks as well as constrained MPC: refuted: worst total IAE ratio 3 on `binding`" in text
+    )
+    assert "about 100x faster: refuted: speed ratio 0.5" in text
+
+
+def test_without_binding_constraints_the_constraint_claims_are_not_tested() -> None:
+    rows = _table([_row("relaxed", "relaxed", "closed-form", "free", step_us_median=0.1)])
+    rows = rows[rows["scenario"] == "free"]
+    text = "\n".join(plant_verdict(rows, nr=1))
+    assert "respects the constraints without a QP: not tested" in text
+    assert "tracks as well as constrained MPC: not tested" in text
+
+
+def test_an_incomplete_run_enters_no_ratio() -> None:
+    # The run stopped at step 14 of 100: its IAE is over 15 rows and must not count.
+    relaxed = [
+        _row(
+            "relaxed",
+            "relaxed",
+            "closed-form",
+            "binding",
+            status="diverged",
+            complete=False,
+            steps=14,
+            stop_step=14,
+            iae_y1=0.01,
+        ),
+        _row("relaxed", "relaxed", "closed-form", "free"),
+    ]
+    text = "\n".join(plant_verdict(_table(relaxed), nr=1))
+    assert "`binding` diverged at step 14 (14/100 steps)" in text
+    assert "tracks as well as constrained MPC: refuted: no complete run on `binding`" in text
+    assert "0.01" not in text
