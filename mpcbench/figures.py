@@ -8,8 +8,11 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
 from mpcbench.simulate import Trajectory  # noqa: E402
+
+WEIGHT_CAP = 1e100
 
 
 def trajectory_figure(traj: Trajectory, path: Path) -> None:
@@ -41,12 +44,20 @@ def _draw(traj: Trajectory, fig: plt.Figure, axes: object, has_weights: bool) ->
         ax.step(traj.t, traj.umax[:, i], where="post", color="r", lw=0.8)
         ax.set_ylabel(f"{plant.input_names[i]} [{plant.input_units[i]}]")
     if has_weights:
+        # matplotlib's log axis overflows on weights near 1e300: drawn capped at WEIGHT_CAP
+        # (the CSV and metrics keep the true values), and said so on the axis.
+        q, r = np.minimum(traj.q, WEIGHT_CAP), np.minimum(traj.r, WEIGHT_CAP)
         for i in range(min(plant.nr, 2)):
-            axes[2, 0].semilogy(traj.t, traj.q[:, i], label=f"q{i + 1}")
+            axes[2, 0].semilogy(traj.t, q[:, i], label=f"q{i + 1}")
         for i in range(min(plant.nu, 2)):
-            axes[2, 1].semilogy(traj.t, traj.r[:, i], label=f"r{i + 1}")
-        axes[2, 0].set_ylabel("q (log)")
-        axes[2, 1].set_ylabel("r (log)")
+            axes[2, 1].semilogy(traj.t, r[:, i], label=f"r{i + 1}")
+        capped = (
+            " (capped at 1e100)"
+            if (traj.q > WEIGHT_CAP).any() or (traj.r > WEIGHT_CAP).any()
+            else ""
+        )
+        axes[2, 0].set_ylabel(f"q (log){capped}")
+        axes[2, 1].set_ylabel(f"r (log){capped}")
         for ax in axes[2]:
             ax.legend(loc="best", fontsize=7)
     for ax in axes[-1]:

@@ -3,8 +3,9 @@ constant diagonal Q, R, condensed in the input sequence u~.
 
 Hard input bounds are the box; output bounds over k+1..k+N are rows C Phi x + C Psi u~.
 With `soft_outputs`, each output row gets a slack s >= 0 priced by an exact L1 penalty
-(plus a small quadratic term that keeps H positive definite), so a step whose output
-bounds cannot be met still has a solution. The bounds are those active at k, held over
+plus a quadratic term (which keeps H positive definite and leaves the exact-penalty
+property intact: its gradient is zero at s = 0), so a step whose output bounds cannot
+be met still has a solution. The bounds are those active at k, held over
 the horizon (the controller is not told future bound changes).
 """
 
@@ -40,7 +41,11 @@ class AlamirSettings:
     """Exact-penalty weight on sum(s); above the largest output multiplier the soft
     problem has the hard problem's solution whenever that one is feasible."""
     slack_l2: float = 1e5
-    """Quadratic weight on s's (> 0 keeps H positive definite for every backend)."""
+    """Quadratic weight on s's (> 0 keeps H positive definite for every backend). 1e5, not
+    1: with 1 the slack block is so ill-scaled for ADMM that OSQP needed up to 1e5
+    iterations a step and ended up to 0.35 from the hard answer in u on the paper
+    scenarios; with 1e5 it agrees to 8e-7 in at most ~8e3 iterations (1e6 made HPIPM hit
+    its iteration limit on an infeasible soft problem)."""
 
     @classmethod
     def checked(cls, plant: Plant, N: int, q: object, r: object, **soft: object) -> AlamirSettings:
