@@ -450,7 +450,11 @@ def manifest(study: Study, results: list[RunResult]) -> dict[str, object]:
         **environment(),
         "qp_backends": {"installed": solvers.installed(), "missing": solvers.missing()},
         "timing": {
-            "clock": "time.perf_counter_ns around the controller call",
+            "clock": "time.perf_counter_ns around the controller's compute (docs/timing.md)",
+            "timed_window": "from the measured state, reference and bounds to the applied "
+            "input, with the law's history update; checks, fallback, activity, S_N and "
+            "logging after the clock (verify_us)",
+            "harness_floor_us": _floor(results),
             "gc": "disabled in the loop",
             "warmup_steps": study.timing.warmup_steps,
             "warmup": "untimed closed-loop steps, then the controller is reset",
@@ -482,12 +486,21 @@ def manifest(study: Study, results: list[RunResult]) -> dict[str, object]:
                 "solver": r.row.get("solver"),
                 "parameters": r.parameters,
                 "status": r.row.get("status"),
+                "floor_us_median": r.row.get("floor_us_median"),
                 "error": r.error or None,
                 "message": r.trajectory.message if r.trajectory else None,
             }
             for r in results
         ],
     }
+
+
+def _floor(results: list[RunResult]) -> dict[str, float]:
+    """Range over the runs of the empty-controller call's median (measured before each)."""
+    values = [float(r.row["floor_us_median"]) for r in results if "floor_us_median" in r.row]
+    if not values:
+        return {"min": math.nan, "max": math.nan}
+    return {"min": min(values), "max": max(values), "calls_per_run": 2000}
 
 
 def _versions() -> dict[str, str | None]:

@@ -102,8 +102,12 @@ def test_repeat_pools_the_runs_and_reports_the_spread(repeated: Path) -> None:
     assert constrained["wrapper_us_median"].notna().all()
     manifest = json.loads((repeated / "manifest.json").read_text())
     assert manifest["timing"]["repeat"] == 3 and manifest["timing"]["warmup_steps"] == 2
+    # The harness floor (an empty controller call) is in the manifest and under the table.
+    floor = manifest["timing"]["harness_floor_us"]
+    assert 0 < floor["min"] <= floor["max"] < 50
     summary = (repeated / "summary.md").read_text()
     assert "(3 runs)" in summary and "window p99 us" in summary
+    assert "Harness floor (an empty controller call" in summary
 
 
 @pytest.mark.parametrize("flag", ["--repeat", "--warmup"])
