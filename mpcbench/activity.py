@@ -99,7 +99,7 @@ class QPActivity:
         self.formulation = formulation
         self.rows = bound_rows(formulation)
         self._plan = PlanCheck(plant, int(formulation.settings["N"]))  # type: ignore[call-overload]
-        self._kkt: tuple[bytes, tuple[np.ndarray, np.ndarray], np.ndarray] | None = None
+        self._kkt: tuple[bytes, tuple[np.ndarray, np.ndarray]] | None = None
 
     def active(self, data: QPStep, solution: Solution) -> tuple[bool, bool]:
         """(an output constraint active, an input constraint active) in the solution."""
@@ -139,8 +139,8 @@ class QPActivity:
             A_eq = shape.A[equal]
             m = len(equal)
             kkt = np.block([[shape.H, A_eq.T], [A_eq, np.zeros((m, m))]])
-            self._kkt = (key, scipy.linalg.lu_factor(kkt, check_finite=False), A_eq)
-        _, factor, _ = self._kkt
+            self._kkt = (key, scipy.linalg.lu_factor(kkt, check_finite=False))
+        _, factor = self._kkt
         rhs = np.concatenate([-data.f, data.lower[equal]])
         z = scipy.linalg.lu_solve(factor, rhs, check_finite=False)[: shape.n]
         form, u, plan = self.formulation, u_prev, []

@@ -12,6 +12,7 @@ import math
 
 import pandas as pd
 
+from mpcbench.formatting import fmt, status_cell
 from mpcbench.formulations.relaxed import READINGS
 from mpcbench.paper import PaperCase
 from mpcbench.tolerance import VIOLATION_RTOL
@@ -26,40 +27,23 @@ REPRODUCES = (
 )
 
 
-def _fmt(value: object) -> str:
-    from mpcbench.report import _fmt as fmt
-
-    return fmt(value)
-
-
-def _run_cell(row: pd.Series) -> str:
-    """The run status, with where it stopped or how many steps the law failed."""
-    step = row.get("stop_step")
-    if step is not None and not pd.isna(step):
-        return f"{row['status']} at step {int(step)}"
-    failed = row.get("law_failed_steps")
-    if row["status"] == "law-failed" and failed is not None and not pd.isna(failed):
-        return f"law-failed ({int(failed)} steps)"
-    return str(row["status"])
-
-
 def verdict(row: pd.Series, paper: PaperCase, nr: int, nu: int) -> list[str]:
     """Reasons why a reading does not reproduce the paper (empty: it does)."""
     reasons = []
     if row["status"] not in ("ok", "violated"):
-        reasons.append(_run_cell(row))
+        reasons.append(status_cell(row))
     if row["viol_steps_y"] > 0 or row["viol_steps_u"] > 0:
         reasons.append(
-            f"leaves its bounds (y by {_fmt(row['max_viol_y'])}, u by {_fmt(row['max_viol_u'])})"
+            f"leaves its bounds (y by {fmt(row['max_viol_y'])}, u by {fmt(row['max_viol_u'])})"
         )
     low, high = paper.sn_range
     if not (low - SN_MARGIN <= row["sn_min"] and row["sn_max"] <= high + SN_MARGIN):
-        reasons.append(f"S_N {_fmt(row['sn_min'])}-{_fmt(row['sn_max'])}")
+        reasons.append(f"S_N {fmt(row['sn_min'])}-{fmt(row['sn_max'])}")
     for prefix, axes in (("q", paper.q_axis_max), ("r", paper.r_axis_max)):
         for i, axis in enumerate(axes, start=1):
             top = row.get(f"{prefix}{i}_max")
             if top is None or not math.isfinite(top) or top > AXIS_FACTOR * axis:
-                reasons.append(f"{prefix}{i} up to {_fmt(top)} (axis {axis:g})")
+                reasons.append(f"{prefix}{i} up to {fmt(top)} (axis {axis:g})")
     return reasons
 
 
@@ -82,31 +66,31 @@ def readings_table(
     ]
     verdicts = {}
     for _, row in relaxed.iterrows():
-        run = _run_cell(row)
+        run = status_cell(row)
         cells = [str(row["controller"]), run]
         for i in range(1, nr + 1):
             cells += [
-                _fmt(row[f"overshoot_pct_y{i}"]),
-                _fmt(row[f"settling_s_y{i}"]),
-                _fmt(row[f"iae_y{i}"]),
+                fmt(row[f"overshoot_pct_y{i}"]),
+                fmt(row[f"settling_s_y{i}"]),
+                fmt(row[f"iae_y{i}"]),
             ]
         cells += [
-            _fmt(row["max_viol_y"]),
-            _fmt(row["max_viol_u"]),
-            f"{_fmt(row['viol_steps_y'])}/{_fmt(row['viol_steps_u'])}",
-            f"{_fmt(row['sn_min'])}-{_fmt(row['sn_max'])}",
+            fmt(row["max_viol_y"]),
+            fmt(row["max_viol_u"]),
+            f"{fmt(row['viol_steps_y'])}/{fmt(row['viol_steps_u'])}",
+            f"{fmt(row['sn_min'])}-{fmt(row['sn_max'])}",
         ]
         for prefix, size in (("q", nr), ("r", nu)):
             cells += [
-                f"{_fmt(row[f'{prefix}{i}_min'])}-{_fmt(row[f'{prefix}{i}_max'])}"
+                f"{fmt(row[f'{prefix}{i}_min'])}-{fmt(row[f'{prefix}{i}_max'])}"
                 for i in range(1, size + 1)
             ]
         lines.append("| " + " | ".join(cells) + " |")
         verdicts[str(row["controller"])] = verdict(row, paper, nr, nu)
     cells = ["**paper** (reported)", "ok"]
     for i in range(nr):
-        cells += [paper.overshoot_pct[i], _fmt(paper.settling_s[i]), "-"]
-    cells += ["0", "0", "0/0", f"{_fmt(paper.sn_range[0])}-{_fmt(paper.sn_range[1])}"]
+        cells += [paper.overshoot_pct[i], fmt(paper.settling_s[i]), "-"]
+    cells += ["0", "0", "0/0", f"{fmt(paper.sn_range[0])}-{fmt(paper.sn_range[1])}"]
     cells += [f"axis 0-{axis:g}" for axis in (*paper.q_axis_max, *paper.r_axis_max)]
     lines.append("| " + " | ".join(cells) + " |")
     good = [name for name, reasons in verdicts.items() if not reasons]
@@ -137,22 +121,22 @@ def _versus_constrained(rows: pd.DataFrame, relaxed: pd.DataFrame, nr: int) -> l
     header += ["max viol y", "max viol u"]
     lines = [
         f"Tracking versus constrained MPC (`{ref['controller']}` on `{ref['solver']}`, IAE "
-        + ", ".join(_fmt(ref[f"iae_y{i}"]) for i in range(1, nr + 1))
+        + ", ".join(fmt(ref[f"iae_y{i}"]) for i in range(1, nr + 1))
         + ", max violations "
-        + f"{_fmt(ref['max_viol_y'])} / {_fmt(ref['max_viol_u'])}):",
+        + f"{fmt(ref['max_viol_y'])} / {fmt(ref['max_viol_u'])}):",
         "",
         "| " + " | ".join(header) + " |",
         "|" + "---|" * len(header),
     ]
     for _, row in relaxed.iterrows():
         if not _complete(row):  # an IAE over a truncated run compares nothing
-            ratios = [_run_cell(row)] * nr
+            ratios = [status_cell(row)] * nr
         else:
             ratios = [
-                _fmt(row[f"iae_y{i}"] / ref[f"iae_y{i}"]) if ref[f"iae_y{i}"] else "-"
+                fmt(row[f"iae_y{i}"] / ref[f"iae_y{i}"]) if ref[f"iae_y{i}"] else "-"
                 for i in range(1, nr + 1)
             ]
-        cells = [str(row["controller"]), *ratios, _fmt(row["max_viol_y"]), _fmt(row["max_viol_u"])]
+        cells = [str(row["controller"]), *ratios, fmt(row["max_viol_y"]), fmt(row["max_viol_u"])]
         lines.append("| " + " | ".join(cells) + " |")
     return lines + [""]
 

@@ -24,7 +24,9 @@ import pandas as pd
 from threadpoolctl import threadpool_info
 
 from mpcbench import solvers
+from mpcbench.formatting import fmt, status_cell, strict_json
 from mpcbench.paper import PAPER_CASES, PaperCase
+from mpcbench.readings_report import readings_table
 from mpcbench.run import RunResult
 from mpcbench.simulate import Trajectory
 from mpcbench.study import Study, Suite
@@ -145,20 +147,8 @@ def _write_all(
             "studies": manifests,
         }
     (staging / "summary.md").write_text(summary)
-    text = json.dumps(_strict_json(record), indent=2, allow_nan=False)
+    text = json.dumps(strict_json(record), indent=2, allow_nan=False)
     (staging / "manifest.json").write_text(text + "\n")
-
-
-def _strict_json(value: object) -> object:
-    """inf and NaN (unbounded increments, an unsettled output) as the strings "inf",
-    "-inf", "nan": JSON has no such numbers, and strict parsers reject Python's."""
-    if isinstance(value, dict):
-        return {k: _strict_json(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_strict_json(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
-    return value
 
 
 def metrics_frame(results: list[RunResult]) -> pd.DataFrame:
@@ -203,16 +193,6 @@ def _figures(results: list[RunResult], folder: Path) -> list[tuple[str, str]]:
     return failures
 
 
-def _fmt(value: object, digits: int = 3) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "-"
-    if isinstance(value, float):
-        if math.isinf(value):
-            return "not settled" if value > 0 else "-inf"
-        return f"{value:.{digits}g}"
-    return str(value)
-
-
 def summary_markdown(study: Study, metrics: pd.DataFrame) -> str:
     plant = study.plant
     paper = PAPER_CASES.get(study.paper) if study.paper else None
@@ -230,8 +210,6 @@ def summary_markdown(study: Study, metrics: pd.DataFrame) -> str:
         lines += ["**Warnings at load time:**", ""] + [f"- {w}" for w in study.warnings] + [""]
     for scenario, rows in metrics.groupby("scenario", sort=True):
         if study.summary == "readings" and paper is not None:
-            from mpcbench.readings_report import readings_table
-
             lines += readings_table(str(scenario), rows, plant.nr, plant.nu, paper)
         lines += _tracking_table(str(scenario), rows, plant.nr, paper)
         lines += _timing_table(str(scenario), rows, paper)
@@ -266,34 +244,34 @@ def _tracking_table(
         "|" + "---|" * len(header),
     ]
     for _, row in rows.iterrows():
-        cells = [row["controller"], row["solver"], _status_cell(row)]
+        cells = [row["controller"], row["solver"], status_cell(row)]
         incomplete = _incomplete_mark(row)
         for i in range(1, nr + 1):
             cells += [
-                _fmt(row.get(f"iae_y{i}")) + incomplete,
-                _fmt(row.get(f"overshoot_pct_y{i}")) + incomplete,
-                _fmt(row.get(f"settling_s_y{i}")) + incomplete,
+                fmt(row.get(f"iae_y{i}")) + incomplete,
+                fmt(row.get(f"overshoot_pct_y{i}")) + incomplete,
+                fmt(row.get(f"settling_s_y{i}")) + incomplete,
             ]
         cells += [
-            _fmt(row.get("max_viol_y")),
-            _fmt(row.get("max_viol_u")),
-            f"{_fmt(row.get('viol_steps_y'))}/{_fmt(row.get('viol_steps_u'))}",
-            _fmt(row.get("avoidable_viol_steps_y")),
+            fmt(row.get("max_viol_y")),
+            fmt(row.get("max_viol_u")),
+            f"{fmt(row.get('viol_steps_y'))}/{fmt(row.get('viol_steps_u'))}",
+            fmt(row.get("avoidable_viol_steps_y")),
             _pair(row, "plan_breaks_y_steps", "plan_breaks_u_steps"),
             _pair(row, "active_y_steps", "active_u_steps"),
-            _fmt(row.get("sn_min")),
-            _fmt(row.get("sn_max")),
-            _fmt(row.get("ill_conditioned_steps")),
+            fmt(row.get("sn_min")),
+            fmt(row.get("sn_max")),
+            fmt(row.get("ill_conditioned_steps")),
             "/".join(
-                _fmt(row.get(k)) for k in ("failed_steps", "inaccurate_steps", "law_failed_steps")
+                fmt(row.get(k)) for k in ("failed_steps", "inaccurate_steps", "law_failed_steps")
             ),
         ]
         lines.append("| " + " | ".join(map(str, cells)) + " |")
     if paper is not None:
         cells = ["**paper** (reported)", "MATLAB", "-"]
         for i in range(nr):
-            cells += ["-", paper.overshoot_pct[i], _fmt(paper.settling_s[i])]
-        cells += ["-"] * 6 + [_fmt(paper.sn_range[0]), _fmt(paper.sn_range[1]), "-", "-"]
+            cells += ["-", paper.overshoot_pct[i], fmt(paper.settling_s[i])]
+        cells += ["-"] * 6 + [fmt(paper.sn_range[0]), fmt(paper.sn_range[1]), "-", "-"]
         lines.append("| " + " | ".join(cells) + " |")
         lines += [
             "",
@@ -313,29 +291,22 @@ def _tracking_table(
     return lines + [""]
 
 
-def _status_cell(row: pd.Series) -> str:
-    step = row.get("stop_step")
-    if step is not None and not pd.isna(step):
-        return f"{row['status']} at step {int(step)}"
-    return str(row["status"])
-
-
 def _incomplete_mark(row: pd.Series) -> str:
     complete = row.get("complete")
     if complete is None or pd.isna(complete) or bool(complete):
         return ""
-    return f" *incomplete {_fmt(row.get('steps'))}/{_fmt(row.get('steps_requested'))}*"
+    return f" *incomplete {fmt(row.get('steps'))}/{fmt(row.get('steps_requested'))}*"
 
 
 def _pair(row: pd.Series, first: str, second: str) -> str:
-    return f"{_fmt(row.get(first))}/{_fmt(row.get(second))}"
+    return f"{fmt(row.get(first))}/{fmt(row.get(second))}"
 
 
 def _spread_cell(row: pd.Series) -> str:
     repeats = row.get("repeats")
     if repeats is None or not isinstance(repeats, int | float) or math.isnan(repeats):
         return "-"
-    low, high = _fmt(row.get("step_us_median_min")), _fmt(row.get("step_us_median_max"))
+    low, high = fmt(row.get("step_us_median_min")), fmt(row.get("step_us_median_max"))
     return f"{low}-{high} ({int(repeats)} runs)"
 
 
@@ -367,7 +338,7 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
     ]
     for _, row in rows.iterrows():
         cells = [row["controller"], row["solver"]]
-        cells += [_fmt(row.get(key)) for _, key in TIMING_COLUMNS]
+        cells += [fmt(row.get(key)) for _, key in TIMING_COLUMNS]
         cells.insert(10, _spread_cell(row))
         lines.append("| " + " | ".join(map(str, cells)) + " |")
     if paper is not None:
@@ -376,16 +347,16 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
                 f"**paper** {timing.controller}",
                 "MATLAB 2019 (quadprog)" if "[" in timing.controller else "MATLAB 2019",
                 str(timing.steps),
-                _fmt(timing.total_s),
-                _fmt(timing.compute_s),
-                _fmt(timing.compute_pct),
-                _fmt(timing.compute_s / timing.steps * 1e6),
+                fmt(timing.total_s),
+                fmt(timing.compute_s),
+                fmt(timing.compute_pct),
+                fmt(timing.compute_s / timing.steps * 1e6),
             ]
             cells += ["-"] * (len(header) - len(cells))
             lines.append("| " + " | ".join(cells) + " |")
     floor = rows["floor_us_median"] if "floor_us_median" in rows else pd.Series(dtype=float)
     floor_text = (
-        f"{_fmt(float(floor.min()))}-{_fmt(float(floor.max()))} us (median of 2000 calls, "
+        f"{fmt(float(floor.min()))}-{fmt(float(floor.max()))} us (median of 2000 calls, "
         "measured before each run)"
         if floor.notna().any()
         else "not measured"

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from mpcbench.formatting import fmt, strict_json
 from mpcbench.metrics import run_metrics
 from mpcbench.model import InputError, Plant
 from mpcbench.scenario import Scenario
@@ -255,8 +256,6 @@ def _relative_cost(frame: pd.DataFrame, spec: Robustness) -> pd.DataFrame:
 
 
 def summary_markdown(spec: Robustness, frame: pd.DataFrame) -> str:
-    from mpcbench.report import _fmt
-
     base = spec.constrained[0].name if spec.constrained else "-"
     lines = [
         f"# Robustness `{spec.name}`",
@@ -274,12 +273,12 @@ def summary_markdown(spec: Robustness, frame: pd.DataFrame) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for (sweep, controller), rows in frame.groupby(["sweep", "controller"], sort=False):
-        levels = ", ".join(_fmt(v) for v in sorted(rows["level"].unique()))
+        levels = ", ".join(fmt(v) for v in sorted(rows["level"].unique()))
         cost = rows["relative_cost"].dropna()
         lines.append(
             f"| {sweep} | {levels} | {controller} | {len(rows)} | "
             f"{rows['bounded'].mean():.0%} | {rows['within_bounds'].mean():.0%} | "
-            f"{_fmt(float(cost.median())) if len(cost) else '-'} |"
+            f"{fmt(float(cost.median())) if len(cost) else '-'} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -288,7 +287,7 @@ def write_robustness(spec: Robustness, frame: pd.DataFrame, out_dir: Path) -> Pa
     import hashlib
     import json
 
-    from mpcbench.report import _strict_json, environment, write_atomically
+    from mpcbench.report import environment, write_atomically
 
     def write(staging: Path) -> None:
         frame.to_csv(staging / "runs.csv", index=False)
@@ -301,7 +300,7 @@ def write_robustness(spec: Robustness, frame: pd.DataFrame, out_dir: Path) -> Pa
             "sweeps": spec.sweeps,
             **environment(),
         }
-        text = json.dumps(_strict_json(record), indent=2, allow_nan=False)
+        text = json.dumps(strict_json(record), indent=2, allow_nan=False)
         (staging / "manifest.json").write_text(text + "\n")
 
     return write_atomically(out_dir, write)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from mpcbench.formatting import fmt, strict_json
 from mpcbench.model import InputError
 from mpcbench.run import RunResult, run_study
 from mpcbench.study import Study, study_from_dict, timing_from_dict
@@ -192,8 +193,6 @@ def growth_exponents(frame: pd.DataFrame) -> pd.DataFrame:
 
 
 def summary_markdown(spec: Scaling, frame: pd.DataFrame, exponents: pd.DataFrame) -> str:
-    from mpcbench.report import _fmt
-
     lines = [f"# Scaling `{spec.name}`", "", spec.description, ""]
     lines += [
         f"Random stable controllable plants (seed {spec.seed}), n in {list(spec.n)}, "
@@ -211,9 +210,9 @@ def summary_markdown(spec: Scaling, frame: pd.DataFrame, exponents: pd.DataFrame
         cells = [
             row["controller"],
             row["solver"],
-            _fmt(row["exponent_median"]),
-            _fmt(row["exponent_min"]),
-            _fmt(row["exponent_max"]),
+            fmt(row["exponent_median"]),
+            fmt(row["exponent_min"]),
+            fmt(row["exponent_max"]),
             str(row["groups"]),
         ]
         lines.append("| " + " | ".join(cells) + " |")
@@ -229,7 +228,7 @@ def summary_markdown(spec: Scaling, frame: pd.DataFrame, exponents: pd.DataFrame
         )
         lines.append("|---|---|" + "---|" * len(table.columns))
         for (controller, solver), values in table.iterrows():
-            cells = [_fmt(v) for v in values]
+            cells = [fmt(v) for v in values]
             lines.append(f"| {controller} | {solver} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
@@ -274,7 +273,7 @@ def write_scaling(spec: Scaling, frame: pd.DataFrame, out_dir: Path) -> Path:
     import hashlib
     import json
 
-    from mpcbench.report import _strict_json, environment, write_atomically
+    from mpcbench.report import environment, write_atomically
 
     def write(staging: Path) -> None:
         (staging / "figures").mkdir(parents=True)
@@ -296,7 +295,7 @@ def write_scaling(spec: Scaling, frame: pd.DataFrame, out_dir: Path) -> Path:
             "timing": spec.timing,
             **environment(),
         }
-        text = json.dumps(_strict_json(record), indent=2, allow_nan=False)
+        text = json.dumps(strict_json(record), indent=2, allow_nan=False)
         (staging / "manifest.json").write_text(text + "\n")
         scaling_figure(rows, staging / "figures" / "scaling.png")
 

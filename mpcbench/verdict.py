@@ -14,6 +14,8 @@ import math
 
 import pandas as pd
 
+from mpcbench.formatting import fmt
+
 CONSTRAINED_TYPES = ("alamir", "alamir-sparse", "wang")
 ACTIVE_SHARE = 0.10
 """Constraints 'matter' in a scenario when constrained MPC has an active output
@@ -23,12 +25,6 @@ TRACKING_MARGIN = 1.10
 on every scenario where the constraints matter."""
 SPEEDUP_CLAIM = 100.0
 """The paper's 'about 100x faster'; confirmed when the measured ratio is at least half."""
-
-
-def _fmt(value: float, digits: int = 3) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "-"
-    return f"{value:.{digits}g}"
 
 
 def _valid_constrained(rows: pd.DataFrame) -> pd.DataFrame:
@@ -68,13 +64,13 @@ def plant_verdict(rows: pd.DataFrame, nr: int) -> list[str]:
     if fastest is not None:
         sentences.append(
             f"The fastest constrained backend is `{fastest[0]}` on `{fastest[1]}`, with a "
-            f"timed window of {_fmt(fastest_us)} us (median over scenarios of the run medians)."
+            f"timed window of {fmt(fastest_us)} us (median over scenarios of the run medians)."
         )
     else:
         sentences.append("No constrained MPC run completed without a failed step.")
     if len(reference):
         shares = ", ".join(
-            f"`{r['scenario']}` {_fmt(100 * r['active_y_steps'] / r['steps'], 2)} %"
+            f"`{r['scenario']}` {fmt(100 * r['active_y_steps'] / r['steps'], 2)} %"
             for _, r in reference.iterrows()
         )
         sentences.append(
@@ -125,20 +121,26 @@ def _relaxed_sentence(
     fastest_us: float,
     nr: int,
 ) -> str:
-    window = float(runs["step_us_median"].median())
-    ratio = fastest_us / window if window > 0 else math.nan
+    window, ratio = _speed(runs, fastest_us)
     iae = _iae_ratios(runs, reference, nr)
     statuses = ", ".join(f"`{r['scenario']}` {_status(r)}" for _, r in runs.iterrows())
-    iae_text = ", ".join(f"`{s}` {_fmt(v)}" for s, v in iae.items()) if iae else "no complete run"
+    iae_text = ", ".join(f"`{s}` {fmt(v)}" for s, v in iae.items()) if iae else "no complete run"
     return (
-        f"`{name}` (`{solver}`): timed window {_fmt(window)} us, speed ratio "
-        f"{_fmt(ratio)} (that backend's window over this one: above 1 is faster); total "
+        f"`{name}` (`{solver}`): timed window {fmt(window)} us, speed ratio "
+        f"{fmt(ratio)} (that backend's window over this one: above 1 is faster); total "
         "IAE relative to constrained MPC "
         f"{iae_text}; output violation steps {int(runs['viol_steps_y'].sum())} "
         f"({int(runs['avoidable_viol_steps_y'].sum())} where the hard-constrained problem "
         f"was feasible), input violation steps {int(runs['viol_steps_u'].sum())}; "
         f"status {statuses}."
     )
+
+
+def _speed(runs: pd.DataFrame, fastest_us: float) -> tuple[float, float]:
+    """The runs' timed window (median over scenarios) and the speed ratio: the fastest
+    constrained window over it (above 1: faster than constrained MPC)."""
+    window = float(runs["step_us_median"].median())
+    return window, (fastest_us / window if window > 0 else math.nan)
 
 
 def _status(row: pd.Series) -> str:
@@ -186,18 +188,17 @@ def _claims(
         worst = max(iae, key=iae.__getitem__)
         verdict = "confirmed" if iae[worst] <= TRACKING_MARGIN else "refuted"
         second = (
-            f"{verdict}: worst total IAE ratio {_fmt(iae[worst])} on `{worst}` "
+            f"{verdict}: worst total IAE ratio {fmt(iae[worst])} on `{worst}` "
             f"(limit {TRACKING_MARGIN:g})"
         )
     # 3. About 100x faster.
-    window = float(runs["step_us_median"].median())
-    ratio = fastest_us / window if window > 0 else math.nan
+    _, ratio = _speed(runs, fastest_us)
     if math.isnan(ratio):
         third = "not tested (no valid constrained run to compare with)"
     else:
         verdict = "confirmed" if ratio >= SPEEDUP_CLAIM / 2 else "refuted"
         third = (
-            f"{verdict}: speed ratio {_fmt(ratio)} against the fastest constrained backend "
+            f"{verdict}: speed ratio {fmt(ratio)} against the fastest constrained backend "
             f"(claim ~{SPEEDUP_CLAIM:g}, confirmed from {SPEEDUP_CLAIM / 2:g})"
         )
     return [

@@ -1,4 +1,4 @@
-"""Boeing 747 lateral dynamics at Mach 0.8, 40,000 ft (PAPER.md 5.2, the paper's eq. 24).
+"""Boeing 747 lateral dynamics at Mach 0.8, 40,000 ft (the paper's section 5.2, eq. 24).
 
 The same matrices appear in Franklin, Powell and Emami-Naeini's yaw-damper
 example. States: sideslip beta (rad), yaw rate r (rad/s), roll rate p (rad/s),

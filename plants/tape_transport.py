@@ -1,4 +1,4 @@
-"""Tape transport system (PAPER.md 5.1, the paper's eq. 22 and Table 1).
+"""Tape transport system (the paper's section 5.1, eq. 22 and Table 1).
 
 Table 1 lost its decimal points in extraction; every value has two or three
 readings. We use the one whose steady-state inputs for tape speeds of 1-3 m/s and
@@ -32,7 +32,7 @@ PARAMETERS: dict[str, float] = {
     "b": 1.03e-4,  # N m s/rad, viscous friction (both reels)
 }
 
-# Every reading the extracted text admits (PAPER.md 5.1), for reference.
+# Every reading the extracted text of Table 1 admits, for reference.
 TABLE1_READINGS: dict[str, tuple[float, ...]] = {
     "r1": (2.12e-3, 21.2e-3),
     "r2": (9.75e-3, 97.5e-3),

@@ -33,6 +33,10 @@ def _row(controller: str, ctype: str, solver: str, scenario: str, **values: obje
     return row | values
 
 
+def _relaxed(scenario: str, **values: object) -> dict:
+    return _row("relaxed", "relaxed", "closed-form", scenario, **values)
+
+
 def _table(relaxed: list[dict]) -> pd.DataFrame:
     # Constrained MPC: quadprog (30 us) and daqp (10 us, the fastest); in `binding` an
     # output constraint is active on 20 of 100 steps, in `free` on none.
@@ -47,10 +51,7 @@ def _table(relaxed: list[dict]) -> pd.DataFrame:
 
 def test_a_fast_accurate_law_within_bounds_is_confirmed_on_every_claim() -> None:
     # 0.1 us against daqp's 10 us: ratio 100 >= 50; IAE 1.05 <= 1.1 x; every run ok.
-    relaxed = [
-        _row("relaxed", "relaxed", "closed-form", s, iae_y1=1.05, step_us_median=0.1)
-        for s in ("binding", "free")
-    ]
+    relaxed = [_relaxed(s, iae_y1=1.05, step_us_median=0.1) for s in ("binding", "free")]
     text = "\n".join(plant_verdict(_table(relaxed), nr=1))
     assert "`alamir` on `daqp`, with a timed window of 10 us" in text
     assert "in 1 of 2 scenarios" in text
@@ -62,10 +63,7 @@ def test_a_fast_accurate_law_within_bounds_is_confirmed_on_every_claim() -> None
 def test_violations_slowness_and_poor_tracking_refute_the_claims() -> None:
     # 20 us against 10 us: ratio 0.5; IAE 3 x on `binding`, where it also violates.
     relaxed = [
-        _row(
-            "relaxed",
-            "relaxed",
-            "closed-form",
+        _relaxed(
             "binding",
             status="violated",
             iae_y1=3.0,
@@ -73,7 +71,7 @@ def test_violations_slowness_and_poor_tracking_refute_the_claims() -> None:
             avoidable_viol_steps_y=5,
             step_us_median=20.0,
         ),
-        _row("relaxed", "relaxed", "closed-form", "free", step_us_median=20.0),
+        _relaxed("free", step_us_median=20.0),
     ]
     text = "\n".join(plant_verdict(_table(relaxed), nr=1))
     assert "respects the constraints without a QP: refuted: 1 of 2 scenarios end `violated`" in text
@@ -86,7 +84,7 @@ def test_violations_slowness_and_poor_tracking_refute_the_claims() -> None:
 
 
 def test_without_binding_constraints_the_constraint_claims_are_not_tested() -> None:
-    rows = _table([_row("relaxed", "relaxed", "closed-form", "free", step_us_median=0.1)])
+    rows = _table([_relaxed("free", step_us_median=0.1)])
     rows = rows[rows["scenario"] == "free"]
     text = "\n".join(plant_verdict(rows, nr=1))
     assert "respects the constraints without a QP: not tested" in text
@@ -96,10 +94,7 @@ def test_without_binding_constraints_the_constraint_claims_are_not_tested() -> N
 def test_an_incomplete_run_enters_no_ratio() -> None:
     # The run stopped at step 14 of 100: its IAE is over 15 rows and must not count.
     relaxed = [
-        _row(
-            "relaxed",
-            "relaxed",
-            "closed-form",
+        _relaxed(
             "binding",
             status="diverged",
             complete=False,
@@ -107,7 +102,7 @@ def test_an_incomplete_run_enters_no_ratio() -> None:
             stop_step=14,
             iae_y1=0.01,
         ),
-        _row("relaxed", "relaxed", "closed-form", "free"),
+        _relaxed("free"),
     ]
     text = "\n".join(plant_verdict(_table(relaxed), nr=1))
     assert "`binding` diverged at step 14 (14/100 steps)" in text

@@ -595,8 +595,8 @@ class CompiledPath:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Slow reference: (u, K_N, q, r) of one step from explicit history, no state.
 
-        The per-argument call kept for reference and for callers not yet on reset /
-        compute (~2x compute's time: eleven slice writes and the copies out). u is
+        The explicit-history entry point, for tests that set any history (~2x compute's
+        time: eleven slice writes and the copies out). u is
         unsaturated; w_tilde is w(k+1..k+N), (N, nr) or stacked (N * nr,). Returns
         fresh arrays; with copy=False, the read-only views (`u_unsaturated`, `K_N`, `q`,
         `r`) that the next call overwrites. Shares the input vector with `compute`: it

@@ -45,11 +45,13 @@ class DensePath:
 
     def hessian(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """H and F1 of eq. 13 for weights q, r."""
+        return self._H(q, r), (q @ self._G).reshape(self.size, self.n)
+
+    def _H(self, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """H of eq. 13: one product of the nr + nu weights with the M stack (a new array)."""
         w = self._weights
         w[: len(q)], w[len(q) :] = q, r
-        H = (w @ self._M).reshape(self.size, self.size)
-        F1 = (q @ self._G).reshape(self.size, self.n)
-        return H, F1
+        return (w @ self._M).reshape(self.size, self.size)
 
     def linear_term(
         self, q: np.ndarray, r: np.ndarray, u_prev: np.ndarray, w_tilde: np.ndarray
@@ -87,18 +89,13 @@ class DensePath:
         positive definite in exact arithmetic (weights spanning more than ~1e16) and a
         least-squares solve gave the minimiser to the accuracy the data allow. Non-finite
         weights give a NaN input (the caller's check, after the timed window, sees it)."""
-        w = self._weights
-        w[: len(q)], w[len(q) :] = q, r
-        H = (w @ self._M).reshape(self.size, self.size)
-        f = self.gradient(q, r, x, u_prev, w_tilde)
+        H, f = self._H(q, r), self.gradient(q, r, x, u_prev, w_tilde)
         _, solution, info = dposv(H, f, lower=0, overwrite_a=1, overwrite_b=1)
         if info == 0:
             return -solution[: self.nu], "ok"
         if not (np.isfinite(q).all() and np.isfinite(r).all()):
             return np.full(self.nu, np.nan), "ok"
-        H, _ = self.hessian(q, r)
-        f = self.gradient(q, r, x, u_prev, w_tilde)
-        return -scipy.linalg.lstsq(H, f, check_finite=False)[0][: self.nu], "ill-conditioned"
+        return self.plan(q, r, x, u_prev, w_tilde)[: self.nu], "ill-conditioned"
 
     def gain(self, q: np.ndarray, r: np.ndarray) -> np.ndarray:
         """K_N = Pi_1 H^-1 F1 (eq. 23), by least squares when Cholesky fails."""
@@ -117,8 +114,7 @@ class DensePath:
         u_prev: np.ndarray,
         w_tilde: np.ndarray,
     ) -> np.ndarray:
-        """The whole minimiser u~ (N * nu) of eq. 14, for the benchmark's activity check
-        (not the timed law: a plain, robust least-squares solve)."""
-        H, _ = self.hessian(q, r)
-        f = self.gradient(q, r, x, u_prev, w_tilde)
+        """The whole minimiser u~ (N * nu) of eq. 14 by a robust least-squares solve: the
+        benchmark's activity check, and `solve`'s answer when Cholesky fails."""
+        H, f = self._H(q, r), self.gradient(q, r, x, u_prev, w_tilde)
         return -scipy.linalg.lstsq(H, f, check_finite=False)[0]

@@ -18,22 +18,11 @@ import numpy as np
 
 from mpcbench.casadi_call import BufferedFunction
 from mpcbench.model import InputError, Plant
-from mpcbench.solvers.base import QPShape, QPStep
+from mpcbench.solvers.base import QPShape, QPStep, Stages
 
 PARAMETERS = ("x", "x_prev", "u_prev", "w", "ymin", "ymax", "umin", "umax")
 """Per-step parameters, in call order: state x(k), the state one step earlier, the
 input applied before k, the stacked reference over k+1..k+N, and the bounds active at k."""
-
-
-@dataclass(frozen=True)
-class Stages:
-    """Multi-stage structure of a sparse formulation (for HPIPM): z is ordered stage by
-    stage, and rows are the dynamics of every stage first, then the stage constraints."""
-
-    N: int
-    nx: tuple[int, ...]
-    nu: tuple[int, ...]
-    ng: tuple[int, ...]
 
 
 @dataclass

@@ -89,6 +89,17 @@ class QPStep:
         return np.concatenate((self.lb, self.lower)), np.concatenate((self.ub, self.upper))
 
 
+@dataclass(frozen=True)
+class Stages:
+    """Multi-stage structure of a sparse formulation (for HPIPM): z is ordered stage by
+    stage, and rows are the dynamics of every stage first, then the stage constraints."""
+
+    N: int
+    nx: tuple[int, ...]
+    nu: tuple[int, ...]
+    ng: tuple[int, ...]
+
+
 @dataclass
 class Solution:
     """A backend's answer. `found` is the solver's own claim; `check_solution` verifies it.

@@ -44,9 +44,8 @@ from collections.abc import Iterator
 import casadi as ca
 import numpy as np
 
-from mpcbench.formulations.qp import Stages
 from mpcbench.model import InputError
-from mpcbench.solvers.base import QPShape, QPStep, Solution, Stopwatch, merge_options
+from mpcbench.solvers.base import QPShape, QPStep, Solution, Stages, Stopwatch, merge_options
 
 PLUGINS = ("qpoases", "hpipm", "piqp")
 
