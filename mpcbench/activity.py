@@ -25,7 +25,7 @@ import scipy.optimize
 from mpcbench.controllers.base import Bounds
 from mpcbench.formulations.qp import QPFormulation
 from mpcbench.model import Plant, prediction_matrices
-from mpcbench.solvers.base import QPStep, Solution
+from mpcbench.qp import QPStep, Solution
 from mpcbench.tolerance import VIOLATION_RTOL, violated
 
 if TYPE_CHECKING:

@@ -9,8 +9,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from mpcbench import robustness, scaling
+from mpcbench.errors import InputError
 from mpcbench.formulations.relaxed import DEFAULT_STUDY_READING, READINGS
-from mpcbench.model import InputError
 from mpcbench.report import metrics_frame, write_suite_results
 from mpcbench.robustness import Robustness
 from mpcbench.run import run_study

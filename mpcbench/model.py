@@ -7,9 +7,7 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 
-
-class InputError(ValueError):
-    """Bad user input; the message names the field and what was expected."""
+from mpcbench.errors import InputError
 
 
 def as_matrix(value: object, field_name: str, shape: tuple[int | None, int | None]) -> np.ndarray:

@@ -32,9 +32,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from mpcbench import plants
+from mpcbench.errors import InputError
 from mpcbench.formatting import fmt, strict_json
 from mpcbench.metrics import run_metrics
-from mpcbench.model import InputError, Plant
+from mpcbench.model import Plant
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
 from mpcbench.study import ControllerSpec, Study, load_study
@@ -93,16 +95,14 @@ def load_robustness(path: Path) -> Robustness:
 
 
 def mismatched_plant(plant: Plant, size: float, seed: int) -> Plant:
-    """The simulated plant of a mismatch draw. A plant with physical parameters (the
-    tape: K, D, r1, r2, J1, J2, Kt, b) gets each parameter scaled by an independent
-    factor in [1 - size, 1 + size]; a plant given by its matrices (the 747's stability
-    derivatives) gets every Ac, Bc entry scaled so. Then zero-order hold again."""
+    """The simulated plant of a mismatch draw. A bundled plant (with declared physical
+    parameters: the tape's K, D, r1, ..., the 747's stability derivatives) gets each
+    parameter scaled by an independent factor in [1 - size, 1 + size]; a plant given
+    by its matrices only gets every Ac, Bc entry scaled so. Then zero-order hold again."""
     rng = np.random.default_rng(seed)
-    if plant.parameters and plant.name == "tape_transport":
-        from plants import tape_transport
-
+    if plants.has_parameters(plant):
         scaled = {k: v * rng.uniform(1 - size, 1 + size) for k, v in plant.parameters.items()}
-        return replace(tape_transport.plant(scaled), name=f"{plant.name}-mismatch{seed}")
+        return replace(plants.with_parameters(plant, scaled), name=f"{plant.name}-mismatch{seed}")
     if plant.Ac is None or plant.Bc is None or plant.Cc is None:
         raise InputError(f"robustness.mismatch: plant {plant.name} has no continuous model")
     Ac = plant.Ac * rng.uniform(1 - size, 1 + size, plant.Ac.shape)

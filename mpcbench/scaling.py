@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from mpcbench.errors import InputError
 from mpcbench.formatting import fmt, strict_json
-from mpcbench.model import InputError
 from mpcbench.run import RunResult, run_study
 from mpcbench.study import Study, study_from_dict, timing_from_dict
 

@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mpcbench.model import InputError, Plant, as_vector
+from mpcbench.errors import InputError
+from mpcbench.model import Plant, as_vector
 
 
 @dataclass(frozen=True)

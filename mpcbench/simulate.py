@@ -12,6 +12,7 @@ from threadpoolctl import threadpool_limits
 from mpcbench.controllers.base import Bounds, Controller, StepResult
 from mpcbench.model import Plant
 from mpcbench.scenario import Scenario
+from mpcbench.signals import raise_if_interrupted
 from mpcbench.tolerance import violated
 
 DIVERGENCE_FACTOR = 1e3
@@ -163,6 +164,7 @@ def simulate(
                     message = f"first {result.status} step {k}: {result.message}"
                 x = true_plant.A @ x + true_plant.B @ result.u
                 verify_ns[k] = clock() - checked
+                raise_if_interrupted()  # Ctrl-C held during the step (mpcbench.signals)
         finally:
             if gc_was_enabled:
                 gc.enable()

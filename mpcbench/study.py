@@ -60,9 +60,10 @@ from mpcbench.controllers.base import Controller
 from mpcbench.controllers.constrained import ConstrainedMPC
 from mpcbench.controllers.relaxed import PATHS as RELAXED_PATHS
 from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
+from mpcbench.errors import InputError
 from mpcbench.formulations.qp import QPFormulation
 from mpcbench.formulations.relaxed import READINGS, reading_from_spec
-from mpcbench.model import InputError, Plant, as_matrix
+from mpcbench.model import Plant, as_matrix
 from mpcbench.paper import PAPER_CASES
 from mpcbench.scenario import Scenario
 
@@ -321,7 +322,7 @@ def _check_name(name: object, field_name: str) -> str:
 
 
 def _plant(spec: Any, base_dir: Path) -> Plant:
-    from plants import get_plant
+    from mpcbench.plants import get_plant
 
     if isinstance(spec, str):
         if not spec.endswith(".py"):
@@ -459,7 +460,7 @@ def _constrained(spec: ControllerSpec, plant: Plant) -> ConstrainedMPC:
     s = dict(spec.settings)
     assert spec.solver is not None
     formulation = _formulation(spec.type, plant, _horizon(s, spec.name), s, spec.name)
-    if spec.solver in SPARSE_ONLY_BACKENDS and formulation.stages is None:
+    if spec.solver in SPARSE_ONLY_BACKENDS and formulation.shape.stages is None:
         raise InputError(
             f"controller {spec.name}: solver {spec.solver} needs the sparse multi-stage "
             'formulation; use type = "alamir-sparse"'

@@ -15,12 +15,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from mpcbench.errors import InputError
 from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
 from mpcbench.formulations.alamir_sparse import alamir_sparse, sparse_layout
-from mpcbench.model import InputError, prediction_matrices
-from mpcbench.solvers.base import QPShape, QPStep, check_solution
+from mpcbench.model import prediction_matrices
+from mpcbench.qp import QPShape, QPStep, check_solution
 from mpcbench.solvers.casadi_conic import CasadiConicBackend
-from plants import get_plant
+from mpcbench.plants import get_plant
 
 
 def known_qp(seed: int, m: int | None = None) -> tuple[QPShape, QPStep, np.ndarray, np.ndarray]:
@@ -141,14 +142,13 @@ def test_sparse_matches_condensed_on_bundled_plants(name: str) -> None:
     plant, settings, steps = plant_steps(name)
     condensed, sparse = alamir_condensed(plant, settings), alamir_sparse(plant, settings)
     layout = sparse_layout(plant, settings.N, False)
-    assert sparse.stages == layout.stages and sparse.input_offsets == layout.u
+    assert sparse.shape.stages == layout.stages and sparse.input_offsets == layout.u
     assert sparse.name == "alamir-sparse"
     np.testing.assert_allclose(sparse.closed_loop, condensed.closed_loop)
     pr = prediction_matrices(plant, settings.N)
     qpoases_c = CasadiConicBackend("qpoases", True, {})
     qpoases_s = CasadiConicBackend("qpoases", True, {})
     hpipm = CasadiConicBackend("hpipm", True, {})
-    hpipm.use_stages(sparse.stages)
     get_c, get_s = condensed.step_data(), sparse.step_data()
     active = 0
     for i, (x, u_prev, params) in enumerate(steps):
@@ -181,11 +181,10 @@ def test_soft_sparse_is_the_hard_problem_when_feasible_and_solves_when_not() -> 
     plant, settings, steps = plant_steps("boeing747_lateral", soft=True)
     soft = alamir_sparse(plant, settings)
     hard = alamir_sparse(plant, replace(settings, soft_outputs=False))
-    assert soft.name == "alamir-sparse-soft" and soft.stages.nu[0] == plant.nu + plant.nr
+    assert soft.name == "alamir-sparse-soft" and soft.shape.stages.nu[0] == plant.nu + plant.nr
     backends = {}
-    for label, f in (("soft", soft), ("hard", hard)):
+    for label in ("soft", "hard"):
         backends[label] = CasadiConicBackend("hpipm", True, {})
-        backends[label].use_stages(f.stages)
     x, u_prev, params = steps[1]
     ds, dh = soft.step_data()(*params), hard.step_data()(*params)
     backends["soft"].setup(soft.shape, ds)
@@ -225,7 +224,6 @@ def test_hpipm_follows_changing_data(warm: bool) -> None:
     plant, settings, steps = plant_steps("boeing747_lateral")
     sparse = alamir_sparse(plant, settings)
     backend = CasadiConicBackend("hpipm", warm, {})
-    backend.use_stages(sparse.stages)
     data = [sparse.step_data()(*params) for *_, params in steps]
     backend.setup(sparse.shape, data[1])
     answers = {}
@@ -241,7 +239,6 @@ def test_hpipm_flags_its_finite_stand_in_for_inf() -> None:
     plant, settings, steps = plant_steps("tape_transport")
     sparse = alamir_sparse(plant, settings)
     backend = CasadiConicBackend("hpipm", True, {"inf": 20.0})  # reel speeds reach ~30
-    backend.use_stages(sparse.stages)
     data = sparse.step_data()(*steps[1][2])
     backend.setup(sparse.shape, data)
     sol = backend.solve(data)

@@ -27,7 +27,7 @@ from mpcbench.fastpaths.compiled import (
 )
 from mpcbench.formulations.relaxed import READINGS, reading_from_spec, weights_function
 from mpcbench.model import Plant, prediction_matrices
-from plants import get_plant
+from mpcbench.plants import get_plant
 
 try:
     find_compiler()

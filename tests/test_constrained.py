@@ -20,16 +20,17 @@ from mpcbench import solvers
 from mpcbench.controllers.base import Bounds
 from mpcbench.controllers.constrained import ConstrainedMPC
 from mpcbench.controllers.relaxed import ConstantWeightMPC
+from mpcbench.errors import InputError
 from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
 from mpcbench.formulations.qp import QPFormulation
 from mpcbench.formulations.wang import WangSettings, wang_delta_u
 from mpcbench.metrics import run_metrics
-from mpcbench.model import InputError, Plant
+from mpcbench.model import Plant
+from mpcbench.qp import QPShape, QPStep, Solution, check_solution
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import Trajectory, simulate
-from mpcbench.solvers.base import QPShape, QPStep, Solution, check_solution
 from mpcbench.study import load_study, study_from_dict
-from plants import get_plant
+from mpcbench.plants import get_plant
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 DENSE = [name for name in solvers.installed() if name != "hpipm"]

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from reference import eq13, random_plant
 
+from mpcbench.errors import InputError
 from mpcbench.formulations.relaxed import (
     PAPER_LITERAL,
     READINGS,
@@ -18,7 +19,7 @@ from mpcbench.formulations.relaxed import (
     reading_from_spec,
     weights_function,
 )
-from mpcbench.model import InputError, Plant
+from mpcbench.model import Plant
 
 
 def make_plant(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> Plant:

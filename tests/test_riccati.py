@@ -22,7 +22,7 @@ from test_formulation import make_plant
 from mpcbench.controllers.base import Bounds
 from mpcbench.controllers.relaxed import ConstantWeightMPC
 from mpcbench.fastpaths.riccati import RiccatiPath
-from plants import get_plant
+from mpcbench.plants import get_plant
 
 CASES = list(itertools.product((2, 4, 6), (1, 2, 3), (1, 2, 5, 20)))
 

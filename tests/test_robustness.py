@@ -13,7 +13,7 @@ from mpcbench.cli import main
 from mpcbench.controllers.relaxed import ConstantWeightMPC
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
-from plants import get_plant
+from mpcbench.plants import get_plant
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 

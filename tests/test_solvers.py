@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mpcbench.model import InputError
+from mpcbench.errors import InputError, SolverNotFound
+from mpcbench.qp import QPShape, QPStep, check_solution
 from mpcbench.solvers import is_installed, make_backend
-from mpcbench.solvers.base import QPShape, QPStep, SolverNotFound, check_solution
 
 BACKENDS = ["osqp", "proxsuite", "cvxpy-osqp", "cvxpy-clarabel", "daqp", "quadprog"]
 

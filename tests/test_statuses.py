@@ -23,13 +23,13 @@ from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
 from mpcbench.formulations.relaxed import READINGS
 from mpcbench.metrics import run_metrics
 from mpcbench.model import Plant
+from mpcbench.qp import check_solution
 from mpcbench.report import write_results
 from mpcbench.run import run_study
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
-from mpcbench.solvers.base import check_solution
 from mpcbench.study import study_from_dict
-from plants import get_plant
+from mpcbench.plants import get_plant
 
 
 def one_state(a: float) -> Plant:
@@ -103,7 +103,7 @@ def test_diverged_logs_the_state_at_the_stop_and_its_violation() -> None:
 
 
 def test_law_failure_policy_is_checked_before_the_run() -> None:
-    from mpcbench.model import InputError
+    from mpcbench.errors import InputError
 
     plant = one_state(0.5)
     with pytest.raises(InputError, match="on_law_failure"):

@@ -17,8 +17,9 @@ import pytest
 import mpcbench.run
 from mpcbench.cli import STUDIES_DIR, main
 from mpcbench.controllers.base import Controller
+from mpcbench.errors import InputError
 from mpcbench.formulations.relaxed import READINGS
-from mpcbench.model import InputError, Plant
+from mpcbench.model import Plant
 from mpcbench.report import write_results
 from mpcbench.run import run_study
 from mpcbench.scenario import Scenario

@@ -20,7 +20,7 @@ from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
 from mpcbench.formulations.relaxed import reading_from_spec
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
-from plants import get_plant
+from mpcbench.plants import get_plant
 
 STUDY = """
 name = "timed"

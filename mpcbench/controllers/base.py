@@ -20,7 +20,7 @@ from typing import Protocol
 
 import numpy as np
 
-from mpcbench.model import InputError
+from mpcbench.errors import InputError
 
 LAW_FAILURE_POLICIES = ("fallback", "stop")
 """What a law does after producing non-finite weights or inputs: 'fallback' applies the

@@ -22,9 +22,11 @@ import numpy as np
 
 from mpcbench.activity import QPActivity
 from mpcbench.controllers.base import Bounds, StepResult, TwoPhaseStep
+from mpcbench.errors import InputError
 from mpcbench.formulations.qp import QPFormulation
-from mpcbench.model import InputError, Plant
-from mpcbench.solvers.base import Backend, QPStep, Solution, check_solution, check_step_data
+from mpcbench.model import Plant
+from mpcbench.qp import QPStep, Solution, check_solution, check_step_data
+from mpcbench.solvers.base import Backend
 
 FALLBACKS = ("shifted-plan", "hold")
 ON_INACCURATE = ("fallback", "apply")
@@ -57,8 +59,6 @@ class ConstrainedMPC(TwoPhaseStep):
         self.on_inaccurate = on_inaccurate
         self._step_data = formulation.step_data()
         self._activity_check = QPActivity(plant, formulation)
-        if formulation.stages is not None and hasattr(backend, "use_stages"):
-            backend.use_stages(formulation.stages)
         self.setup_s = float("nan")
         self._x_prev = np.zeros(plant.n)
         self._u_prev = np.zeros(plant.nu)

@@ -40,9 +40,10 @@ from mpcbench.controllers.base import (
     check_law_failure_policy,
     held_input,
 )
+from mpcbench.errors import InputError
 from mpcbench.fastpaths.dense import DensePath
 from mpcbench.formulations.relaxed import Reading, weights_function
-from mpcbench.model import InputError, Plant, as_vector
+from mpcbench.model import Plant, as_vector
 
 PATHS = {
     "dense": "closed-form",

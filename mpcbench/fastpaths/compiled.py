@@ -45,8 +45,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from mpcbench.errors import CompilerUnavailable, InputError
 from mpcbench.formulations.relaxed import Reading, weights_function
-from mpcbench.model import InputError, Plant
+from mpcbench.model import Plant
 
 FUNCTION_NAME = "relaxed_step"
 _concatenate = np.concatenate  # one global lookup in compute(), not two
@@ -101,10 +102,6 @@ only drops the errno side path of sqrt (inlined as one instruction);
 -fno-semantic-interposition lets the compiler inline CasADi's exported helpers
 (casadi_sq, ...) instead of calling them through the PLT. None changes an arithmetic
 result. See `default_flags`."""
-
-
-class CompilerUnavailable(RuntimeError):
-    """No working C compiler: the compiled fast path cannot be built."""
 
 
 def default_cache_dir() -> Path:

@@ -50,7 +50,8 @@ import numpy as np
 from scipy.linalg.blas import dtrmm
 from scipy.linalg.lapack import dgerqf, dtrtrs
 
-from mpcbench.model import InputError, Plant
+from mpcbench.errors import InputError
+from mpcbench.model import Plant
 
 _PIVOT_TOL2 = float(np.finfo(float).eps)  # pivot^2 / |row|^2 at or below this: not PD
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from mpcbench.errors import InputError
 from mpcbench.formulations.qp import (
     QPFormulation,
     export_qp,
@@ -23,7 +24,7 @@ from mpcbench.formulations.qp import (
     tile,
     unconstrained_gain,
 )
-from mpcbench.model import InputError, Plant, as_vector, prediction_matrices
+from mpcbench.model import Plant, as_vector, prediction_matrices
 
 
 @dataclass(frozen=True)

@@ -35,9 +35,10 @@ from dataclasses import dataclass, replace
 import casadi as ca
 import numpy as np
 
+from mpcbench.errors import InputError
 from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
 from mpcbench.formulations.qp import QPFormulation, Stages, export_qp, parameter_symbols
-from mpcbench.model import InputError, Plant
+from mpcbench.model import Plant
 
 
 @dataclass(frozen=True)
@@ -167,7 +168,14 @@ def alamir_sparse(plant: Plant, settings: AlamirSettings) -> QPFormulation:
 
     name = "alamir-sparse-soft" if soft else "alamir-sparse"
     shape, function = export_qp(
-        name.replace("-", "_"), z, p, J, g, (ca.vertcat(*lower), ca.vertcat(*upper)), (z_lo, z_hi)
+        name.replace("-", "_"),
+        z,
+        p,
+        J,
+        g,
+        (ca.vertcat(*lower), ca.vertcat(*upper)),
+        (z_lo, z_hi),
+        layout.stages,
     )
     return QPFormulation(
         name=name,
@@ -180,5 +188,4 @@ def alamir_sparse(plant: Plant, settings: AlamirSettings) -> QPFormulation:
         # do not move it: no cost couples them with u)
         closed_loop=alamir_condensed(plant, replace(settings, soft_outputs=False)).closed_loop,
         settings={"formulation": name, **settings.as_dict()},
-        stages=layout.stages,
     )

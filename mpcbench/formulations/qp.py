@@ -17,8 +17,9 @@ import casadi as ca
 import numpy as np
 
 from mpcbench.casadi_call import BufferedFunction
-from mpcbench.model import InputError, Plant
-from mpcbench.solvers.base import QPShape, QPStep, Stages
+from mpcbench.errors import InputError
+from mpcbench.model import Plant
+from mpcbench.qp import QPShape, QPStep, Stages
 
 PARAMETERS = ("x", "x_prev", "u_prev", "w", "ymin", "ymax", "umin", "umax")
 """Per-step parameters, in call order: state x(k), the state one step earlier, the
@@ -42,7 +43,6 @@ class QPFormulation:
     incremental: bool
     closed_loop: np.ndarray
     settings: dict[str, object]
-    stages: Stages | None = None
 
     def step_data(self, lean: bool = True) -> StepData:
         """Per-step data: the lean affine map (default) or the CasADi Function itself."""
@@ -180,9 +180,11 @@ def export_qp(
     g: ca.SX,
     g_bounds: tuple[ca.SX, ca.SX],
     z_bounds: tuple[ca.SX, ca.SX],
+    stages: Stages | None = None,
 ) -> tuple[QPShape, ca.Function]:
     """H, A (constant) and the Function p -> (f, lower, upper, lb, ub) of
-    min J(z, p) s.t. g_lower <= g(z, p) <= g_upper, z_lower <= z <= z_upper."""
+    min J(z, p) s.t. g_lower <= g(z, p) <= g_upper, z_lower <= z <= z_upper;
+    `stages` (a sparse formulation's) goes into the shape."""
     p_all = ca.vertcat(*(p[k] for k in PARAMETERS))
     H = ca.hessian(J, z)[0]
     A = ca.jacobian(g, z) if g.numel() else ca.SX(0, z.numel())
@@ -202,7 +204,9 @@ def export_qp(
         list(PARAMETERS),
         ["f", "lower", "upper", "lb", "ub"],
     )
-    shape = QPShape(H=_constant(H), A=_constant(A).reshape(g.numel(), z.numel()))
+    shape = QPShape(
+        H=_constant(H), A=_constant(A).reshape(g.numel(), z.numel()), stages=stages
+    )
     return shape, function
 
 

@@ -12,7 +12,8 @@ from typing import Literal
 
 import casadi as ca
 
-from mpcbench.model import InputError, Plant
+from mpcbench.errors import InputError
+from mpcbench.model import Plant
 
 QForm = Literal["exp-product", "exp-times-c"]
 Distance = Literal["literal", "guarded"]

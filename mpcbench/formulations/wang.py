@@ -19,8 +19,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from mpcbench.errors import InputError
 from mpcbench.formulations.qp import QPFormulation, export_qp, parameter_symbols, tile
-from mpcbench.model import InputError, Plant, as_vector
+from mpcbench.model import Plant, as_vector
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,8 @@ import importlib.util
 from dataclasses import dataclass
 from typing import Any
 
-from mpcbench.solvers.base import Backend, SolverNotFound
+from mpcbench.errors import SolverNotFound
+from mpcbench.solvers.base import Backend
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ checked by experiment, see tests/test_casadi_conic.py):
 - HPIPM builds its workspace in every call and takes x0 as the primal guess only
   (the dual guesses are not interfaced); its own `warm_start` argument decides whether
   the guess is used (1 with warm_start on, 0 off). It needs the stage structure
-  (options N, nx, nu, ng: `use_stages`) and replaces +-inf bounds by +-`inf`; finite
+  (options N, nx, nu, ng from `QPShape.stages`) and replaces +-inf bounds by +-`inf`; finite
   bounds beyond it are clipped too. Its inequality and complementarity residuals cannot
   fall below ~eps * inf, so CasADi's default inf = 1e8 makes tolerances of 1e-10 (and
   on the bundled plants even the default 1e-8) unreachable: HPIPM stops at iter_max
@@ -44,8 +44,9 @@ from collections.abc import Iterator
 import casadi as ca
 import numpy as np
 
-from mpcbench.model import InputError
-from mpcbench.solvers.base import QPShape, QPStep, Solution, Stages, Stopwatch, merge_options
+from mpcbench.errors import InputError
+from mpcbench.qp import QPShape, QPStep, Solution, Stages
+from mpcbench.solvers.base import Stopwatch, merge_options
 
 PLUGINS = ("qpoases", "hpipm", "piqp")
 
@@ -98,7 +99,7 @@ HPIPM_STATUS = {
 class CasadiConicBackend:
     """`Cls(name, warm_start, options)` for name in "qpoases", "hpipm", "piqp".
 
-    HPIPM needs the formulation's stage structure: call `use_stages` before `setup`.
+    HPIPM needs the formulation's stage structure, `QPShape.stages`.
     """
 
     def __init__(self, name: str, warm_start: bool = True, options: dict | None = None) -> None:
@@ -108,18 +109,15 @@ class CasadiConicBackend:
         self.plugin = name
         self.warm_start = bool(warm_start)
         self.options = merge_options(name, dict(options or {}), DEFAULTS[name])
-        self._stages: Stages | None = None
+        self._stages: Stages | None = None  # from the shape at setup
         self._shape: QPShape | None = None
         self._function: ca.Function | None = None
 
     # -- setup ------------------------------------------------------------------------
 
-    def use_stages(self, stages: Stages | None) -> None:
-        """The multi-stage structure of a sparse formulation (used by HPIPM only)."""
-        self._stages = stages
-
     def setup(self, shape: QPShape, first: QPStep) -> None:
         n, m = shape.n, shape.m
+        self._stages = shape.stages
         if self.plugin == "hpipm":
             if self._stages is None:
                 raise InputError(

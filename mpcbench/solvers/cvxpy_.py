@@ -21,7 +21,8 @@ from collections.abc import Callable
 import cvxpy as cp
 import numpy as np
 
-from mpcbench.solvers.base import QPShape, QPStep, Solution, Stopwatch, merge_options
+from mpcbench.qp import QPShape, QPStep, Solution
+from mpcbench.solvers.base import Stopwatch, merge_options
 
 SOLVERS: dict[str, tuple[str, dict[str, object]]] = {
     "cvxpy-osqp": (

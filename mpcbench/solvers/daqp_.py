@@ -27,7 +27,8 @@ import importlib.metadata
 import daqp
 import numpy as np
 
-from mpcbench.solvers.base import QPShape, QPStep, Solution, Stopwatch, merge_options
+from mpcbench.qp import QPShape, QPStep, Solution
+from mpcbench.solvers.base import Stopwatch, merge_options
 
 INFINITY = 1e30
 

@@ -15,7 +15,8 @@ import numba
 import numpy as np
 import scipy.linalg
 
-from mpcbench.solvers.base import QPShape, QPStep, Solution, Stopwatch, merge_options
+from mpcbench.qp import QPShape, QPStep, Solution
+from mpcbench.solvers.base import Stopwatch, merge_options
 
 DEFAULTS: dict[str, object] = {"max_sweeps": 200_000, "tol": 1e-22}
 BOOK = {"max_sweeps": 38, "tol": 1e-7}

@@ -27,7 +27,9 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from mpcbench.solvers.base import QPShape, QPStep, Solution, Stopwatch, merge_options
+from mpcbench.errors import Interrupted
+from mpcbench.qp import QPShape, QPStep, Solution
+from mpcbench.solvers.base import Stopwatch, merge_options
 
 DEFAULTS: dict[str, object] = {
     "eps_abs": 1e-10,
@@ -90,6 +92,8 @@ class OSQPBackend:
         result = self._solver.solve(raise_error=False)
         solve_s = watch.lap()
         info = result.info
+        if info.status_val == osqp.SolverStatus.OSQP_SIGINT:
+            raise Interrupted("OSQP caught SIGINT and stopped early")
         x = np.array(result.x, dtype=float)
         y_all = np.array(result.y, dtype=float)
         found = info.status == "solved"

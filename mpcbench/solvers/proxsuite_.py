@@ -22,7 +22,8 @@ import numpy as np
 import proxsuite
 from proxsuite import proxqp
 
-from mpcbench.solvers.base import QPShape, QPStep, Solution, Stopwatch, merge_options
+from mpcbench.qp import QPShape, QPStep, Solution
+from mpcbench.solvers.base import Stopwatch, merge_options
 
 INFINITY = float(np.sqrt(np.finfo(float).max))
 

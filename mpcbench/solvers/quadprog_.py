@@ -19,7 +19,8 @@ import numpy as np
 import quadprog
 import scipy.linalg
 
-from mpcbench.solvers.base import QPShape, QPStep, Solution, Stopwatch, merge_options
+from mpcbench.qp import QPShape, QPStep, Solution
+from mpcbench.solvers.base import Stopwatch, merge_options
 
 DEFAULTS: dict[str, object] = {}
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mpcbench.errors import InputError
 from mpcbench.model import Plant
 
 TS = 0.1  # s, the paper's sampling time
@@ -59,7 +60,11 @@ def continuous_matrices(p: dict[str, float]) -> tuple[np.ndarray, np.ndarray, np
 
 
 def plant(parameters: dict[str, float] | None = None) -> Plant:
+    """The chosen Table 1 reading; `parameters` overrides values by name (mismatch)."""
     p = {**PARAMETERS, **(parameters or {})}
+    unknown = sorted(set(p) - set(PARAMETERS))
+    if unknown:
+        raise InputError(f"plant tape_transport: unknown parameters {unknown}")
     Ac, Bc, Cc = continuous_matrices(p)
     return Plant.from_continuous(
         "tape_transport",

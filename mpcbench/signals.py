@@ -1,0 +1,44 @@
+"""Ctrl-C that no solver can swallow.
+
+OSQP (and any C solver with a SIGINT listener) catches Ctrl-C during a solve and
+returns early with an "interrupted" answer, which would then pass for a result. The
+runner therefore blocks SIGINT in the main thread while a run executes (`sigint_held`):
+a Ctrl-C stays pending, the solve finishes normally, and the closed loop asks
+`raise_if_interrupted` after every step, outside the timed window, which consumes the
+pending signal and raises `Interrupted`. Where signal masks do not exist (Windows) both
+are no-ops and Ctrl-C is Python's KeyboardInterrupt as usual.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from mpcbench.errors import Interrupted
+
+_MASKS = hasattr(signal, "pthread_sigmask") and hasattr(signal, "sigpending")
+
+
+@contextmanager
+def sigint_held() -> Iterator[None]:
+    """SIGINT blocked (kept pending) in the main thread for the duration; a signal left
+    pending at the end is raised as Interrupted."""
+    if not _MASKS or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+        raise_if_interrupted()
+    finally:
+        if signal.SIGINT not in previous:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def raise_if_interrupted() -> None:
+    """Raise Interrupted if a SIGINT is pending (consuming it)."""
+    if _MASKS and signal.SIGINT in signal.sigpending():
+        signal.sigwait({signal.SIGINT})
+        raise Interrupted("interrupted by SIGINT")

@@ -1,0 +1,463 @@
+"""Property-based tests (hypothesis) over random small plants.
+
+Plants: n = 1..4 states, nu = 1..2 inputs, nr = 1..nu outputs (so every reference has a
+steady state), A random with its spectral radius scaled into [0.2, 1] (stable or
+marginally stable), B and C random with full rank; horizons N = 1..8; diagonal
+weights; finite bounds with min < max around the steady state of the reference.
+
+The properties:
+
+1. the relaxed weights (eqs. 18-21) are what their reading documents, for every named
+   reading, at outputs and inputs inside, on and outside the bounds: never NaN, never
+   negative, finite wherever the reading's guard promises it;
+2. the constrained (Alamir, condensed) QP answer of quadprog (and OSQP when installed)
+   passes `check_solution` and meets every row and box bound within 1e-6 (1 + |b|);
+3. no metric of a completed closed-loop run is NaN, except the columns docs/metrics.md
+   documents as NaN ("does not apply to this law").
+
+Examples are derandomized (the same examples on every machine and every run), so a
+failure in CI reproduces locally. CasADi builds dominate the time: horizons and example
+counts are small, and builds are cached per (plant, N, ...) across examples.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, event, given, settings
+from hypothesis import strategies as st
+
+from mpcbench import tolerance
+from mpcbench.controllers.constrained import ConstrainedMPC
+from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
+from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
+from mpcbench.formulations.relaxed import READINGS, reading_from_spec, weights_function
+from mpcbench.metrics import run_metrics
+from mpcbench.model import Plant
+from mpcbench.scenario import Scenario
+from mpcbench.simulate import simulate
+from mpcbench.solvers import is_installed, make_backend
+
+try:
+    from mpcbench.solvers.base import check_solution
+except ImportError:  # the QP checks moved to mpcbench.qp (refactor in progress)
+    from mpcbench.qp import check_solution
+
+PROPERTY_SETTINGS = {
+    "deadline": None,
+    "derandomize": True,
+    "database": None,
+    "suppress_health_check": [HealthCheck.too_slow, HealthCheck.filter_too_much],
+}
+QP_BACKENDS = ["quadprog"] + (["osqp"] if is_installed("osqp") else [])
+LOG_MAX = math.log(np.finfo(float).max)
+"""ln of the largest double (~709.78): exp overflows to inf above it."""
+ROW_RTOL = tolerance.VIOLATION_RTOL
+
+
+# --------------------------------------------------------------------------- plants
+
+
+@st.composite
+def plants(draw: st.DrawFn, max_n: int = 4) -> Plant:
+    """A random plant as described in the module docstring."""
+    n = draw(st.integers(1, max_n))
+    nu = draw(st.integers(1, 2))
+    nr = draw(st.integers(1, nu))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rho = draw(st.sampled_from([0.2, 0.5, 0.8, 0.95, 1.0]))
+    rng = np.random.default_rng(seed)
+    A = rng.uniform(-1.0, 1.0, (n, n))
+    radius = float(np.max(np.abs(np.linalg.eigvals(A))))
+    A = A * (rho / radius) if radius > 1e-9 else np.diag(np.full(n, rho))
+    B = rng.uniform(-1.0, 1.0, (n, nu))
+    C = rng.uniform(-1.0, 1.0, (nr, n))
+    assume(np.linalg.svd(B, compute_uv=False).min() > 0.1)
+    assume(np.linalg.svd(C, compute_uv=False).min() > 0.1)
+    return _plant(A, B, C)
+
+
+def _plant(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> Plant:
+    n, nu, nr = A.shape[0], B.shape[1], C.shape[0]
+    return Plant(
+        name="random",
+        A=A,
+        B=B,
+        C=C,
+        Ts=0.1,
+        state_names=tuple(f"x{i}" for i in range(n)),
+        state_units=("-",) * n,
+        input_names=tuple(f"u{i}" for i in range(nu)),
+        input_units=("-",) * nu,
+        output_names=tuple(f"y{i}" for i in range(nr)),
+        output_units=("-",) * nr,
+    )
+
+
+def _steady_state(plant: Plant, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x_ss, u_ss) holding y = w, filtered to well-posed ones (exact, moderate input)."""
+    x_ss, u_ss = plant.steady_state(w)
+    assume(np.allclose(plant.A @ x_ss + plant.B @ u_ss, x_ss, atol=1e-9))
+    assume(np.allclose(plant.C @ x_ss, w, atol=1e-9))
+    assume(np.max(np.abs(u_ss)) <= 20.0)
+    return x_ss, u_ss
+
+
+margins = st.floats(0.05, 3.0)
+
+
+def _around(draw: st.DrawFn, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Finite bounds lo < centre < hi with random margins on each side."""
+    lo = np.array([c - draw(margins) for c in centre])
+    hi = np.array([c + draw(margins) for c in centre])
+    return lo, hi
+
+
+# ------------------------------------------------------------- 1. relaxed weights
+
+GUARDED = {name for name, (reading, _) in READINGS.items() if reading.distance == "guarded"}
+LITERAL = set(READINGS) - GUARDED
+
+
+@cache
+def _weights(name: str, nr: int, nu: int):  # noqa: ANN202 - a casadi.Function
+    return weights_function(nr, nu, reading_from_spec(name))
+
+
+def _distance(v: np.ndarray, lo: np.ndarray, hi: np.ndarray, guarded: bool, eps: float):
+    if not guarded:
+        return np.minimum(np.abs(v - hi), np.abs(v - lo))
+    return np.maximum(np.minimum(v - lo, hi - v), eps)
+
+
+def _reference_exponents(name: str, data: dict[str, np.ndarray]) -> np.ndarray:
+    """ln q per output by eqs. 18-21 written independently in numpy: sigma c for
+    'exp-product', sigma + ln c for 'exp-times-c' (c = 1 / input distance)."""
+    reading = READINGS[name][0]
+    guarded = reading.distance == "guarded"
+    y_hat = 2 * data["y"] - data["y_prev"]
+    u_hat = 2 * data["u1"] - data["u2"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = 1 / _distance(u_hat, data["umin"], data["umax"], guarded, reading.guard_eps)
+        d_y = _distance(y_hat, data["ymin"], data["ymax"], guarded, reading.guard_eps)
+        sigma = data["alpha"] + np.abs(y_hat - data["w"]) / d_y
+        c_out = c if reading.c_rule == "paired" else np.full(len(y_hat), np.max(c))
+        if reading.q_form == "exp-product":
+            return sigma * c_out
+        return sigma + np.log(c_out)
+
+
+def _second_difference(name: str, data: dict[str, np.ndarray]) -> np.ndarray:
+    """du^ - du^p of eq. 21 under the reading's previous_increment."""
+    if READINGS[name][0].previous_increment == "same-increment":
+        return np.zeros_like(data["u1"])
+    return (data["u1"] - data["u2"]) - (data["u2"] - data["u3"])
+
+
+def _reference_r(name: str, data: dict[str, np.ndarray]) -> np.ndarray:
+    reading = READINGS[name][0]
+    u_hat = 2 * data["u1"] - data["u2"]
+    guarded = reading.distance == "guarded"
+    c = 1 / _distance(u_hat, data["umin"], data["umax"], guarded, reading.guard_eps)
+    return c + np.abs(_second_difference(name, data))
+
+
+REGIONS = ("inside", "lower", "upper", "below", "above")
+
+
+@st.composite
+def signal(draw: st.DrawFn, lo: float, hi: float) -> tuple[float, float]:
+    """(v, v_prev) whose prediction 2 v - v_prev lies in a random region of [lo, hi]:
+    strictly inside, exactly on a bound (v = v_prev = bound, so 2 v - v_prev is the bound
+    in floating point), or outside by up to 2 units."""
+    region = draw(st.sampled_from(REGIONS))
+    if region in ("lower", "upper"):
+        b = lo if region == "lower" else hi
+        return b, b
+    if region == "inside":
+        target = draw(st.floats(lo, hi, exclude_min=True, exclude_max=True))
+    elif region == "below":
+        target = lo - draw(st.floats(1e-3, 2.0))
+    else:
+        target = hi + draw(st.floats(1e-3, 2.0))
+    v = draw(st.floats(-5.0, 5.0))
+    return v, 2 * v - target
+
+
+@st.composite
+def weight_data(draw: st.DrawFn) -> tuple[str, int, int, dict[str, np.ndarray]]:
+    nu = draw(st.integers(1, 2))
+    nr = draw(st.integers(1, nu))
+    name = draw(st.sampled_from(sorted(READINGS)))
+    data: dict[str, np.ndarray] = {}
+    for prefix, size in (("y", nr), ("u", nu)):
+        lo, hi = _around(draw, np.array([draw(st.floats(-2.0, 2.0)) for _ in range(size)]))
+        data[f"{prefix}min"], data[f"{prefix}max"] = lo, hi
+    ys = [draw(signal(lo, hi)) for lo, hi in zip(data["ymin"], data["ymax"], strict=True)]
+    us = [draw(signal(lo, hi)) for lo, hi in zip(data["umin"], data["umax"], strict=True)]
+    data["y"], data["y_prev"] = (np.array(v) for v in zip(*ys, strict=True))
+    data["u1"], data["u2"] = (np.array(v) for v in zip(*us, strict=True))
+    data["u3"] = np.array([draw(st.floats(-5.0, 5.0)) for _ in range(nu)])
+    # The reference lies strictly inside the output bounds (its steady state is feasible).
+    data["w"] = np.array(
+        [
+            draw(st.floats(lo, hi, exclude_min=True, exclude_max=True))
+            for lo, hi in zip(data["ymin"], data["ymax"], strict=True)
+        ]
+    )
+    data["alpha"] = np.array(draw(st.floats(0.01, 5.0)))
+    return name, nr, nu, data
+
+
+def _evaluate(name: str, nr: int, nu: int, data: dict[str, np.ndarray]):
+    function = _weights(name, nr, nu)
+    keys = ("y", "y_prev", "u1", "u2", "u3", "w", "ymin", "ymax", "umin", "umax", "alpha")
+    q, r = function(*(data[k] for k in keys))
+    return np.array(q, dtype=float).reshape(-1), np.array(r, dtype=float).reshape(-1)
+
+
+@settings(max_examples=1000, **PROPERTY_SETTINGS)
+@given(weight_data())
+def test_relaxed_weights_are_what_the_reading_guarantees(case) -> None:
+    """For every named reading, at outputs/inputs inside, on and outside the bounds:
+
+    - guarded readings (distance floored at guard_eps): r is finite and >= c > 0 (the
+      floor bounds c = 1/d by 1/guard_eps), q is never NaN and > 0, and q is finite
+      exactly where the documented formula's exponent is representable: the guard
+      bounds the *distances*, not the exponential, so q = e^sigma c (or e^(sigma c))
+      overflows to +inf once sigma (~ |y^ - w| / guard_eps outside the bounds) passes
+      ~709.8. That is the documented 'non-finite weights' route to a 'law-failed'
+      step (README, docs/statuses.md), not a NaN.
+    - literal readings: off the bounds they behave as the guarded ones (positive, never
+      NaN, finite unless exp overflows). On a bound the literal distance is zero by
+      definition (README: "zero on a bound"; tests/test_readings.py): c = 1/0 = inf on
+      an input bound gives r = q = inf, and sigma = |y^ - w| / 0 = inf on an output bound
+      gives q = inf (w is strictly inside the bounds here, so never 0/0).
+
+    Why: the law's finite-weight check is the only thing between these values and the
+    Hessian; a NaN weight, or an infinity where the guard promises a finite value, would
+    be a silent numerical failure of the reading, not the documented one.
+    """
+    name, nr, nu, data = case
+    reading = READINGS[name][0]
+    if reading.c_rule == "paired" and nr != nu:
+        with pytest.raises(ValueError, match="c_rule"):
+            _weights(name, nr, nu)
+        return
+    q, r = _evaluate(name, nr, nu, data)
+    event(f"q finite: {bool(np.all(np.isfinite(q)))}, {'guarded' if name in GUARDED else 'literal'}")
+    assert q.shape == (nr,) and r.shape == (nu,)
+    assert not np.any(np.isnan(q)) and not np.any(np.isnan(r)), (q, r)
+    assert np.all(q > 0) and np.all(r > 0), (q, r)
+
+    y_hat = 2 * data["y"] - data["y_prev"]
+    u_hat = 2 * data["u1"] - data["u2"]
+    on_y = (y_hat == data["ymin"]) | (y_hat == data["ymax"])
+    on_u = (u_hat == data["umin"]) | (u_hat == data["umax"])
+    literal_on_bound = name in LITERAL and (on_y.any() or on_u.any())
+    if name in GUARDED or not on_u.any():
+        # r = c + |du^ - du^p| (eq. 21) with c = 1 / distance: finite once the distance
+        # is positive, which the guard (floor guard_eps) ensures everywhere.
+        np.testing.assert_allclose(r, _reference_r(name, data), rtol=1e-12, atol=1e-12)
+        if name in GUARDED:
+            assert np.all(r <= 1 / reading.guard_eps + np.abs(_second_difference(name, data)))
+    else:
+        assert np.all(r[on_u] == np.inf), r  # literal c = 1 / 0 on an input bound
+    if literal_on_bound:
+        # Documented: a zero literal distance makes sigma or c infinite, hence q = inf
+        # on the outputs it reaches (all of them under c_rule 'max' or an input bound).
+        assert np.any(q == np.inf), q
+        return
+    exponent = _reference_exponents(name, data)
+    assert np.all(np.isfinite(exponent)), exponent
+    below = exponent < LOG_MAX - 1.0
+    above = exponent > LOG_MAX + 1.0
+    assert np.all(np.isfinite(q[below])), (q, exponent)
+    assert np.all(q[above] == np.inf), (q, exponent)
+    np.testing.assert_allclose(np.log(q[below]), exponent[below], rtol=1e-9, atol=1e-9)
+
+
+# ------------------------------------------------------- 2. constrained QP answer
+
+
+@cache
+def _alamir(plant_key: tuple, N: int, q: tuple, r: tuple):  # noqa: ANN202
+    plant = _PLANTS[plant_key]
+    settings_ = AlamirSettings.checked(plant, N, list(q), list(r))
+    formulation = alamir_condensed(plant, settings_)
+    return formulation, formulation.step_data(lean=True)
+
+
+_PLANTS: dict[tuple, Plant] = {}
+
+
+def _key(plant: Plant) -> tuple:
+    key = (plant.A.tobytes(), plant.B.tobytes(), plant.C.tobytes(), plant.A.shape, plant.B.shape)
+    _PLANTS.setdefault(key, plant)
+    return key
+
+
+@st.composite
+def diagonal_weights(draw: st.DrawFn, size: int, low: float) -> tuple[float, ...]:
+    return tuple(draw(st.sampled_from([low, 0.1, 1.0, 10.0])) for _ in range(size))
+
+
+@st.composite
+def qp_cases(draw: st.DrawFn):
+    plant = draw(plants())
+    N = draw(st.integers(1, 8))
+    q = draw(diagonal_weights(plant.nr, 0.0))
+    r = draw(diagonal_weights(plant.nu, 0.01))
+    w = np.array([draw(st.floats(-2.0, 2.0)) for _ in range(plant.nr)])
+    x_ss, u_ss = _steady_state(plant, w)
+    ymin, ymax = _around(draw, w)
+    umin, umax = _around(draw, u_ss)
+    # A state near the steady state, close enough that holding u_ss keeps the outputs
+    # inside their bounds over the horizon: the hard-constrained QP is feasible.
+    direction = np.array([draw(st.floats(-1.0, 1.0)) for _ in range(plant.n)])
+    free, power = [], np.eye(plant.n)
+    for _ in range(N):
+        power = plant.A @ power
+        free.append(plant.C @ power @ direction)
+    spread = max(float(np.max(np.abs(free))), 1e-12)
+    room = 0.5 * min(np.min(w - ymin), np.min(ymax - w))
+    scale = draw(st.floats(0.0, 1.0)) * min(1.0, room / spread)
+    x = x_ss + scale * direction
+    u_prev = np.clip(u_ss + np.array([draw(st.floats(-1, 1)) for _ in range(plant.nu)]), umin, umax)
+    # Reference over the horizon: the steady-state one, or a random one (still feasible:
+    # the reference only enters the cost).
+    if draw(st.booleans()):
+        w_tilde = np.tile(w, N)
+    else:
+        w_tilde = np.array([draw(st.floats(-4.0, 4.0)) for _ in range(N * plant.nr)])
+    return plant, N, q, r, (x, x, u_prev, w_tilde, ymin, ymax, umin, umax)
+
+
+@settings(max_examples=100, **PROPERTY_SETTINGS)
+@given(qp_cases())
+def test_constrained_qp_answer_meets_its_constraints(case) -> None:
+    """The condensed Alamir QP of a random plant, from a random feasible state, reference
+    and bounds: each backend's answer passes check_solution (primal, stationarity,
+    complementarity recomputed from the data) and every row and box bound of the QP
+    holds within 1e-6 (1 + |b|).
+
+    Why: constrained MPC is the benchmark's reference; a backend whose accepted answer
+    breaks the very constraints the comparison is about would make every violation
+    count and verdict against it meaningless.
+    """
+    plant, N, q, r, params = case
+    formulation, step_data = _alamir(_key(plant), N, q, r)
+    step = step_data(*params)
+    H, A = formulation.shape.H, formulation.shape.A
+    for name in QP_BACKENDS:
+        backend = make_backend(name, warm_start=False)
+        backend.setup(formulation.shape, step)
+        solution = backend.solve(step)
+        check = check_solution(formulation.shape, step, solution)
+        assert solution.found, (name, solution.status)
+        assert check.ok, (name, check)
+        z = solution.x
+        rows = A @ z
+        for value, lo, hi in ((rows, step.lower, step.upper), (z, step.lb, step.ub)):
+            assert np.all(value >= lo - ROW_RTOL * (1 + np.abs(lo))), (name, value - lo)
+            assert np.all(value <= hi + ROW_RTOL * (1 + np.abs(hi))), (name, hi - value)
+        assert np.all(np.isfinite(H @ z))
+        if name == "quadprog":
+            active = int(solution.extras.get("constraints_dropped", 0) >= 0) and np.count_nonzero(
+                np.concatenate([solution.y, solution.z]) != 0
+            )
+            event(f"quadprog active constraints: {min(active, 3)}{'+' if active >= 3 else ''}")
+
+
+# ---------------------------------------------------------- 3. metrics of a run
+
+NOT_CONSTRAINED = {
+    # docs/metrics.md: "NaN (empty) means 'does not apply to this law'".
+    "update_us_median": "a QP backend's data update: no backend here",
+    "iterations_max": "constrained MPC only: no iterative solver",
+    "primal_residual_max": "constrained MPC only: no QP answer to check",
+    "active_y_steps": "constrained MPC only: no constraint to be active",
+    "active_u_steps": "constrained MPC only: no constraint to be active",
+}
+
+
+def nan_by_design(kind: str, plant: Plant) -> dict[str, str]:
+    """Columns documented as NaN for this law (docs/metrics.md), with the reason."""
+    if kind in ("relaxed", "unconstrained"):
+        return NOT_CONSTRAINED
+    no_weights = "weight ranges: NaN for laws without per-step diagonal weights (metrics.py)"
+    columns = [f"q{i}_{end}" for i in range(1, plant.nr + 1) for end in ("min", "max")]
+    columns += [f"r{j}_{end}" for j in range(1, plant.nu + 1) for end in ("min", "max")]
+    return dict.fromkeys(columns, no_weights)
+
+
+STEPS = 15
+
+
+@st.composite
+def scenarios(draw: st.DrawFn):
+    plant = draw(plants(max_n=3))
+    N = draw(st.integers(1, 5))
+    w1 = np.array([draw(st.floats(-2.0, 2.0)) for _ in range(plant.nr)])
+    w2 = np.array([draw(st.floats(-2.0, 2.0)) for _ in range(plant.nr)])
+    _, u1 = _steady_state(plant, w1)
+    _, u2 = _steady_state(plant, w2)
+    ymin, ymax = _around(draw, np.minimum(w1, w2))
+    ymax = np.maximum(ymax, np.maximum(w1, w2) + draw(margins))
+    umin, umax = _around(draw, np.minimum(u1, u2))
+    umax = np.maximum(umax, np.maximum(u1, u2) + draw(margins))
+    change = draw(st.integers(1, STEPS - 1))
+    scenario = Scenario.from_changes(
+        "random",
+        plant,
+        STEPS * plant.Ts,
+        reference=[(0.0, w1.tolist()), (round(change * plant.Ts, 10), w2.tolist())],
+        bounds=[(0.0, {"ymin": ymin, "ymax": ymax, "umin": umin, "umax": umax})],
+    )
+    return plant, N, scenario
+
+
+def _law(kind: str, plant: Plant, N: int, data: st.DataObject):
+    if kind == "relaxed":
+        names = [n for n, (rd, _) in READINGS.items() if rd.c_rule == "max" or plant.nr == plant.nu]
+        name = data.draw(st.sampled_from(sorted(names)), label="reading")
+        alpha = data.draw(st.sampled_from([0.1, 1.0]), label="alpha")
+        return RelaxedMPC(plant, N, alpha, reading_from_spec(name), path="dense")
+    q = data.draw(diagonal_weights(plant.nr, 0.0), label="q")
+    r = data.draw(diagonal_weights(plant.nu, 0.01), label="r")
+    if kind == "unconstrained":
+        return ConstantWeightMPC(plant, N, list(q), list(r))
+    formulation, _ = _alamir(_key(plant), N, q, r)
+    return ConstrainedMPC(plant, formulation, make_backend("quadprog"))
+
+
+@settings(max_examples=100, **PROPERTY_SETTINGS)
+@given(scenarios(), st.sampled_from(["relaxed", "unconstrained", "alamir"]), st.data())
+def test_no_metric_of_a_complete_run_is_nan(case, kind: str, data: st.DataObject) -> None:
+    """A 15-step scenario with one reference step, run by the relaxed law (dense path,
+    a random named reading), the constant-weight law, or constrained MPC on quadprog:
+    when the run is complete, no float metric is NaN except the columns listed in
+    NAN_BY_DESIGN (documented in docs/metrics.md as NaN where a column does not apply
+    to the law). inf is allowed: settling time is inf when never settled, and weight
+    ranges are inf for a law-failed step of a reading that overflows.
+
+    Why: metrics.csv feeds ratios and verdicts; a NaN in a complete run's row would drop
+    it silently from a comparison (NaN compares false) instead of reporting a number.
+    """
+    plant, N, scenario = case
+    controller = _law(kind, plant, N, data)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        traj = simulate(plant, scenario, controller)
+        row = run_metrics(traj)
+    event(f"{kind}: status {row['status']}, complete {row['complete']}")
+    assume(row["complete"])
+    allowed = nan_by_design(kind, plant)
+    nan = sorted(
+        key
+        for key, value in row.items()
+        if isinstance(value, float) and math.isnan(value) and key not in allowed
+    )
+    assert not nan, (nan, row["status"], traj.message)
