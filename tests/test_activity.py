@@ -19,10 +19,10 @@ from test_statuses import ZeroInput
 from mpcbench.activity import avoidable_violation_steps
 from mpcbench.controllers.relaxed import ConstantWeightMPC
 from mpcbench.metrics import run_metrics
+from mpcbench.plants import get_plant
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
 from mpcbench.study import load_study
-from mpcbench.plants import get_plant
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 BINDING = {

@@ -19,9 +19,9 @@ from mpcbench.errors import InputError
 from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
 from mpcbench.formulations.alamir_sparse import alamir_sparse, sparse_layout
 from mpcbench.model import prediction_matrices
+from mpcbench.plants import get_plant
 from mpcbench.qp import QPShape, QPStep, check_solution
 from mpcbench.solvers.casadi_conic import CasadiConicBackend
-from mpcbench.plants import get_plant
 
 
 def known_qp(seed: int, m: int | None = None) -> tuple[QPShape, QPStep, np.ndarray, np.ndarray]:

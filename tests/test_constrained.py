@@ -26,11 +26,11 @@ from mpcbench.formulations.qp import QPFormulation
 from mpcbench.formulations.wang import WangSettings, wang_delta_u
 from mpcbench.metrics import run_metrics
 from mpcbench.model import Plant
+from mpcbench.plants import get_plant
 from mpcbench.qp import QPShape, QPStep, Solution, check_solution
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import Trajectory, simulate
 from mpcbench.study import load_study, study_from_dict
-from mpcbench.plants import get_plant
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 DENSE = [name for name in solvers.installed() if name != "hpipm"]

@@ -22,9 +22,9 @@ from mpcbench.formulations.alamir_sparse import alamir_sparse
 from mpcbench.formulations.qp import PARAMETERS, QPFormulation, StepData
 from mpcbench.formulations.wang import WangSettings, wang_delta_u
 from mpcbench.model import Plant
+from mpcbench.plants import get_plant
 from mpcbench.qp import QPStep, check_solution, check_step_data
 from mpcbench.simulate import simulate
-from mpcbench.plants import get_plant
 
 PLANTS = ["tape_transport", "boeing747_lateral"]
 KINDS = ["alamir", "alamir-soft", "alamir-sparse", "wang", "wang-du"]

@@ -9,8 +9,8 @@ import pytest
 import scipy.linalg
 
 from mpcbench.model import prediction_matrices
-from mpcbench.study import load_study
 from mpcbench.plants import boeing747_lateral, get_plant, tape_transport
+from mpcbench.study import load_study
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 

@@ -11,9 +11,9 @@ import pandas as pd
 from mpcbench import robustness
 from mpcbench.cli import main
 from mpcbench.controllers.relaxed import ConstantWeightMPC
+from mpcbench.plants import get_plant
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
-from mpcbench.plants import get_plant
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 

@@ -18,9 +18,9 @@ from mpcbench.controllers.constrained import ConstrainedMPC
 from mpcbench.controllers.relaxed import RelaxedMPC
 from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
 from mpcbench.formulations.relaxed import reading_from_spec
+from mpcbench.plants import get_plant
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
-from mpcbench.plants import get_plant
 
 STUDY = """
 name = "timed"
