@@ -40,6 +40,34 @@ def as_vector(value: object, field_name: str, length: int) -> np.ndarray:
     return vector
 
 
+MAX_HORIZON = 1000
+"""Largest prediction horizon accepted. The condensed QP is dense in N nu variables and
+its symbolic build grows as N^2 (N = 1000 on the 747: about a minute and 1 GB); larger
+horizons are refused up front rather than hanging at load time."""
+
+
+def check_horizon(N: object, where: str = "controller.N") -> int:
+    """N as a positive integer horizon no larger than MAX_HORIZON, or an InputError."""
+    if isinstance(N, bool) or not isinstance(N, int) or N < 1:
+        raise InputError(f"{where}: expected a positive integer horizon, got {N!r}")
+    if N > MAX_HORIZON:
+        raise InputError(
+            f"{where}: horizon {N} is above the supported maximum {MAX_HORIZON} "
+            "(mpcbench.model.MAX_HORIZON)"
+        )
+    return N
+
+
+def diagonal_weights(plant: Plant, q: object, r: object) -> tuple[np.ndarray, np.ndarray]:
+    """Constant diagonal Q (one entry per output) and R (per input): q >= 0, r > 0 so
+    that the Hessian is positive definite."""
+    q_v = as_vector(q, "controller.q", plant.nr)
+    r_v = as_vector(r, "controller.r", plant.nu)
+    if np.any(q_v < 0) or np.any(r_v <= 0):
+        raise InputError("controller.q, controller.r: expected q >= 0 and r > 0")
+    return q_v, r_v
+
+
 @dataclass(frozen=True)
 class Plant:
     """A discrete LTI plant x+ = A x + B u, y = C x with names and units.

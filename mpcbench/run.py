@@ -1,17 +1,86 @@
-"""Run every (scenario, controller) of a study; a run that raises is recorded, not fatal."""
+"""One runner for every study kind: it executes run items, one closed loop each.
+
+A kind (mpcbench.kinds) expands its spec into RunItems; `execute` runs them in order:
+
+- a run already in the store (same key: mpcbench.store.run_key) is taken from it;
+- a run that raises is recorded as status `error` with its message, and the study
+  goes on;
+- each finished run goes into the store at once (atomically), so a killed study
+  resumes where it stopped;
+- Ctrl-C stops after the run in progress is abandoned (a solver that caught the
+  signal never turns it into a result, mpcbench.signals); finished runs stay stored
+  and `Executed.interrupted` says so.
+"""
 
 from __future__ import annotations
 
 import sys
+import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from mpcbench.activity import avoidable_violation_steps
+from mpcbench.controllers.types import ControllerSpec
 from mpcbench.metrics import repeat_timing, run_metrics
+from mpcbench.model import Plant
+from mpcbench.provenance import git_commit, package_versions
+from mpcbench.scenario import Scenario
+from mpcbench.signals import sigint_held
 from mpcbench.simulate import Trajectory, simulate, timing_floor_ns
-from mpcbench.study import ControllerSpec, Study, Timing
+from mpcbench.store import RunStore, run_key
+from mpcbench.studyfile import Study, Timing, check_timing
+
+
+@dataclass(frozen=True)
+class RunItem:
+    """One closed loop to run: everything that decides its result."""
+
+    group: str
+    """The study it belongs to (a suite has several)."""
+    plant: Plant
+    scenario: Scenario
+    controller: ControllerSpec
+    timing: Timing
+    simulated: Plant | None = None
+    """The plant the loop integrates when it is not `plant` (model mismatch)."""
+    noise_std: float | tuple[float, ...] = 0.0
+    noise_seed: int = 0
+    tags: tuple[tuple[str, object], ...] = ()
+    """What a kind needs to place the result (a robustness sweep, level, seed)."""
+
+    @property
+    def label(self) -> str:
+        tags = " ".join(f"{k}={v}" for k, v in self.tags)
+        return f"{self.group}: {self.scenario.name} / {self.controller.label}" + (
+            f" [{tags}]" if tags else ""
+        )
+
+    def key(self, environment: dict[str, object]) -> str:
+        return run_key(
+            {
+                "plant": _plant_parts(self.plant),
+                "simulated": _plant_parts(self.simulated) if self.simulated else None,
+                "scenario": {
+                    "name": self.scenario.name,
+                    **{
+                        k: getattr(self.scenario, k)
+                        for k in ("x0", "u0", "reference", "ymin", "ymax", "umin", "umax")
+                    },
+                },
+                "controller": {
+                    "name": self.controller.name,
+                    "type": self.controller.type,
+                    "settings": self.controller.settings,
+                    "solver": self.controller.solver,
+                },
+                "timing": {"warmup": self.timing.warmup_steps, "repeat": self.timing.repeat},
+                "noise": {"std": self.noise_std, "seed": self.noise_seed},
+                "tags": [list(t) for t in self.tags],
+                "environment": environment,
+            }
+        )
 
 
 @dataclass
@@ -22,52 +91,123 @@ class RunResult:
     trajectory: Trajectory | None
     parameters: dict[str, object]
     error: str = ""
+    item: RunItem | None = None
+    recorded_utc: str = ""
+    from_store: bool = False
+
+
+@dataclass
+class Executed:
+    results: list[RunResult] = field(default_factory=list)
+    total: int = 0
+    reused: int = 0
+    interrupted: bool = False
+
+    @property
+    def failed(self) -> list[RunResult]:
+        """Runs that did not finish their scenario (error, law-failed, diverged)."""
+        return [r for r in self.results if r.row.get("status") not in ("ok", "violated")]
+
+
+def study_items(study: Study, timing: Timing | None = None) -> list[RunItem]:
+    """Every (scenario, controller) of a study, timed as `timing` (default: the study's)."""
+    timing = timing or study.timing
+    return [
+        RunItem(study.name, study.plant, scenario, spec, timing)
+        for scenario in study.scenarios
+        for spec in study.controllers
+    ]
 
 
 def run_study(study: Study, log: bool = True, timing: Timing | None = None) -> list[RunResult]:
-    """Every (scenario, controller) of the study, timed as `timing` (default: the study's)."""
-    timing = timing or study.timing
-    results = []
-    for scenario in study.scenarios:
-        for spec in study.controllers:
-            if log:
-                label = f"{spec.name} / {spec.solver}" if spec.solver else spec.name
-                print(
-                    f"  {study.name}: {scenario.name} / {label} ...",
-                    end="",
-                    flush=True,
-                    file=sys.stderr,
-                )
-            results.append(_run_one(study, scenario.name, spec, timing))
-            if log:
-                print(f" {results[-1].row['status']}", file=sys.stderr)
-    return results
+    """Every run of the study, nothing stored (tests, scripts)."""
+    executed = execute(study_items(study, timing), RunStore(None), log=log)
+    if executed.interrupted:
+        raise KeyboardInterrupt
+    return executed.results
 
 
-def _run_one(study: Study, scenario_name: str, spec: ControllerSpec, timing: Timing) -> RunResult:
+def environment_key() -> dict[str, object]:
+    """What of the environment decides a result: package versions and the code."""
+    return {"packages": package_versions(), "commit": git_commit()}
+
+
+def execute(
+    items: list[RunItem], store: RunStore, log: bool = True, rerun: bool = False
+) -> Executed:
+    """Run `items` in order, reusing stored runs unless `rerun`."""
+    store.prepare()
+    environment = environment_key()
+    executed = Executed(total=len(items))
+    started = time.monotonic()
+    computed = 0
+    for index, item in enumerate(items, start=1):
+        key = item.key(environment)
+        stored = None if rerun else store.get(key)
+        if stored is not None:
+            stored.from_store, stored.item = True, item
+            executed.results.append(stored)
+            executed.reused += 1
+            continue
+        if log:
+            print(f"  [{index}/{len(items)}] {item.label} ...", end="", flush=True, file=sys.stderr)
+        try:
+            with sigint_held():
+                result = run_one(item)
+        except KeyboardInterrupt:
+            executed.interrupted = True
+            if log:
+                print(" interrupted", file=sys.stderr)
+            break
+        store.put(key, result)
+        executed.results.append(result)
+        computed += 1
+        if log:
+            elapsed = time.monotonic() - started
+            left = elapsed / computed * (len(items) - index)
+            print(f" {result.row['status']} (about {left:.0f} s left)", file=sys.stderr)
+    if log and executed.reused:
+        print(f"  {executed.reused} of {len(items)} runs taken from the store", file=sys.stderr)
+    return executed
+
+
+def run_one(item: RunItem) -> RunResult:
     """Record the run `timing.repeat` times, each with a fresh controller; the first
     trajectory is kept, timing pools all, and the row says whether the repeats applied
     the same inputs (repeat_u_max_diff). After the runs: the harness floor measured just
     before them (floor_us_median: an empty controller timed the same way) and the
     avoidable output violations (mpcbench.activity.avoidable_violation_steps)."""
-    scenario = next(s for s in study.scenarios if s.name == scenario_name)
+    spec, plant, scenario = item.controller, item.plant, item.scenario
+    recorded = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    noise = np.asarray(item.noise_std, dtype=float)
     try:
         runs = []
-        floor = timing_floor_ns(study.plant, scenario)
-        for _ in range(timing.repeat):
-            controller = spec.build(study.plant)
-            runs.append(simulate(study.plant, scenario, controller, None, timing.warmup_steps))
+        floor = timing_floor_ns(plant, scenario)
+        for _ in range(item.timing.repeat):
+            controller = spec.build(plant)
+            runs.append(
+                simulate(
+                    plant,
+                    scenario,
+                    controller,
+                    item.simulated,
+                    item.timing.warmup_steps,
+                    noise_std=noise,
+                    noise_seed=item.noise_seed,
+                )
+            )
         trajectory = runs[0]
         row = _with_type(run_metrics(trajectory) | repeat_timing(runs), spec.type)
         row["repeat_u_max_diff"] = max(_input_difference(trajectory, t) for t in runs)
         row["floor_us_median"] = floor["median_ns"] / 1e3
         row["avoidable_viol_steps_y"] = avoidable_violation_steps(trajectory, controller.N)
-        return RunResult(scenario.name, spec, row, trajectory, controller.parameters())
+        parameters = controller.parameters()
+        return RunResult(scenario.name, spec, row, trajectory, parameters, "", item, recorded)
     except Exception as exc:  # a failing run is recorded and the study goes on
         message = f"{type(exc).__name__}: {exc}"
         print(f"\n    run failed: {message}\n{traceback.format_exc(limit=3)}", file=sys.stderr)
         row = {
-            "plant": study.plant.name,
+            "plant": plant.name,
             "scenario": scenario.name,
             "controller": spec.name,
             "controller_type": spec.type,
@@ -76,7 +216,13 @@ def _run_one(study: Study, scenario_name: str, spec: ControllerSpec, timing: Tim
             "steps": 0,
             "steps_requested": scenario.steps,
         }
-        return RunResult(scenario.name, spec, row, None, dict(spec.settings), error=message)
+        return RunResult(
+            scenario.name, spec, row, None, dict(spec.settings), message, item, recorded
+        )
+
+
+def _plant_parts(plant: Plant) -> dict[str, object]:
+    return {"name": plant.name, "A": plant.A, "B": plant.B, "C": plant.C, "Ts": plant.Ts}
 
 
 def _input_difference(first: Trajectory, other: Trajectory) -> float:
@@ -93,3 +239,19 @@ def _with_type(row: dict[str, object], controller_type: str) -> dict[str, object
         if key == "controller":
             out["controller_type"] = controller_type
     return out
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """What `run-study` overrides for every kind: `--repeat`, `--warmup`."""
+
+    repeat: int | None = None
+    warmup: int | None = None
+
+    def timing(self, default: Timing) -> Timing:
+        timing = Timing(
+            warmup_steps=default.warmup_steps if self.warmup is None else self.warmup,
+            repeat=default.repeat if self.repeat is None else self.repeat,
+        )
+        check_timing(timing, "run-study --repeat/--warmup")
+        return timing

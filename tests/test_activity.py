@@ -22,7 +22,7 @@ from mpcbench.metrics import run_metrics
 from mpcbench.plants import get_plant
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
-from mpcbench.study import load_study
+from mpcbench.studyfile import load_study
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 BINDING = {

@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mpcbench import scaling
 from mpcbench.cli import main
+from mpcbench.kinds import scaling
 
 STUDY = """
 name = "small"

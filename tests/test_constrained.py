@@ -30,7 +30,7 @@ from mpcbench.plants import get_plant
 from mpcbench.qp import QPShape, QPStep, Solution, check_solution
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import Trajectory, simulate
-from mpcbench.study import load_study, study_from_dict
+from mpcbench.studyfile import load_study, study_from_dict
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 DENSE = [name for name in solvers.installed() if name != "hpipm"]
@@ -378,7 +378,7 @@ def test_backends_agree_with_active_output_bounds(
 
 
 def test_study_outputs_one_row_per_backend_and_a_strict_json_manifest(tmp_path: Path) -> None:
-    from mpcbench.report import write_results
+    from mpcbench.output.report import write_results
     from mpcbench.run import run_study
 
     data = {

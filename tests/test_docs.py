@@ -8,9 +8,9 @@ from pathlib import Path
 import pandas as pd
 from test_constrained import SMALL_SCENARIO
 
-from mpcbench.report import write_results
+from mpcbench.output.report import write_results
 from mpcbench.run import run_study
-from mpcbench.study import study_from_dict
+from mpcbench.studyfile import study_from_dict
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 

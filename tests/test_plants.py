@@ -10,7 +10,7 @@ import scipy.linalg
 
 from mpcbench.model import prediction_matrices
 from mpcbench.plants import boeing747_lateral, get_plant, tape_transport
-from mpcbench.study import load_study
+from mpcbench.studyfile import load_study
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 

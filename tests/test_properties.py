@@ -7,13 +7,15 @@ weights; finite bounds with min < max around the steady state of the reference.
 
 The properties:
 
-1. the relaxed weights (eqs. 18-21) are what their reading documents, for every named
-   reading, at outputs and inputs inside, on and outside the bounds: never NaN, never
-   negative, finite wherever the reading's guard promises it;
+1. the relaxed weights (eqs. 18-21) of every named reading, at outputs and inputs
+   inside, near, on and outside the bounds, are never NaN, always > 0, equal to the
+   equations recomputed in numpy, and finite wherever those are representable (inf
+   only where a literal distance is zero, as documented, or where e^sigma overflows);
+   a strict xfail records that the guarded readings' q is *not* finite everywhere;
 2. the constrained (Alamir, condensed) QP answer of quadprog (and OSQP when installed)
    passes `check_solution` and meets every row and box bound within 1e-6 (1 + |b|);
-3. no metric of a completed closed-loop run is NaN, except the columns docs/metrics.md
-   documents as NaN ("does not apply to this law").
+3. no metric of a completed closed-loop run is NaN, except the columns documented as
+   NaN ("does not apply to this law"; no step to range over), listed with the reason.
 
 Examples are derandomized (the same examples on every machine and every run), so a
 failure in CI reproduces locally. CasADi builds dominate the time: horizons and example
@@ -37,14 +39,10 @@ from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
 from mpcbench.formulations.relaxed import READINGS, reading_from_spec, weights_function
 from mpcbench.metrics import run_metrics
 from mpcbench.model import Plant
+from mpcbench.qp import check_solution
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
 from mpcbench.solvers import is_installed, make_backend
-
-try:
-    from mpcbench.solvers.base import check_solution
-except ImportError:  # the QP checks moved to mpcbench.qp (refactor in progress)
-    from mpcbench.qp import check_solution
 
 PROPERTY_SETTINGS = {
     "deadline": None,
@@ -63,7 +61,8 @@ ROW_RTOL = tolerance.VIOLATION_RTOL
 
 @st.composite
 def plants(draw: st.DrawFn, max_n: int = 4) -> Plant:
-    """A random plant as described in the module docstring."""
+    """A random plant as described in the module docstring. The matrices come from a
+    drawn numpy seed (they shrink poorly, but a failure prints them in the Plant)."""
     n = draw(st.integers(1, max_n))
     nu = draw(st.integers(1, 2))
     nr = draw(st.integers(1, nu))
@@ -123,7 +122,7 @@ LITERAL = set(READINGS) - GUARDED
 
 
 @cache
-def _weights(name: str, nr: int, nu: int):  # noqa: ANN202 - a casadi.Function
+def _weights(name: str, nr: int, nu: int):
     return weights_function(nr, nu, reading_from_spec(name))
 
 
@@ -133,52 +132,49 @@ def _distance(v: np.ndarray, lo: np.ndarray, hi: np.ndarray, guarded: bool, eps:
     return np.maximum(np.minimum(v - lo, hi - v), eps)
 
 
-def _reference_exponents(name: str, data: dict[str, np.ndarray]) -> np.ndarray:
-    """ln q per output by eqs. 18-21 written independently in numpy: sigma c for
-    'exp-product', sigma + ln c for 'exp-times-c' (c = 1 / input distance)."""
+def _reference(name: str, data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Eqs. 18-21 written again in numpy (inf where a literal distance is zero):
+    `log_q` = ln q per output (sigma c for 'exp-product', sigma + ln c for
+    'exp-times-c'), `overflow` the largest exponent the code's exp or product meets
+    (q is +inf in floating point once it passes ln DBL_MAX), and r."""
     reading = READINGS[name][0]
     guarded = reading.distance == "guarded"
     y_hat = 2 * data["y"] - data["y_prev"]
     u_hat = 2 * data["u1"] - data["u2"]
+    du_hat, du_prev = data["u1"] - data["u2"], data["u2"] - data["u3"]
+    if reading.previous_increment == "same-increment":
+        du_prev = du_hat
     with np.errstate(divide="ignore", invalid="ignore"):
         c = 1 / _distance(u_hat, data["umin"], data["umax"], guarded, reading.guard_eps)
         d_y = _distance(y_hat, data["ymin"], data["ymax"], guarded, reading.guard_eps)
         sigma = data["alpha"] + np.abs(y_hat - data["w"]) / d_y
         c_out = c if reading.c_rule == "paired" else np.full(len(y_hat), np.max(c))
         if reading.q_form == "exp-product":
-            return sigma * c_out
-        return sigma + np.log(c_out)
+            log_q = overflow = sigma * c_out
+        else:
+            log_q = sigma + np.log(c_out)
+            overflow = np.maximum(sigma, log_q)
+    return {"log_q": log_q, "overflow": overflow, "c": c, "r": c + np.abs(du_hat - du_prev)}
 
 
-def _second_difference(name: str, data: dict[str, np.ndarray]) -> np.ndarray:
-    """du^ - du^p of eq. 21 under the reading's previous_increment."""
-    if READINGS[name][0].previous_increment == "same-increment":
-        return np.zeros_like(data["u1"])
-    return (data["u1"] - data["u2"]) - (data["u2"] - data["u3"])
-
-
-def _reference_r(name: str, data: dict[str, np.ndarray]) -> np.ndarray:
-    reading = READINGS[name][0]
-    u_hat = 2 * data["u1"] - data["u2"]
-    guarded = reading.distance == "guarded"
-    c = 1 / _distance(u_hat, data["umin"], data["umax"], guarded, reading.guard_eps)
-    return c + np.abs(_second_difference(name, data))
-
-
-REGIONS = ("inside", "lower", "upper", "below", "above")
+REGIONS = ("inside", "near-lower", "near-upper", "lower", "upper", "below", "above")
 
 
 @st.composite
 def signal(draw: st.DrawFn, lo: float, hi: float) -> tuple[float, float]:
     """(v, v_prev) whose prediction 2 v - v_prev lies in a random region of [lo, hi]:
-    strictly inside, exactly on a bound (v = v_prev = bound, so 2 v - v_prev is the bound
-    in floating point), or outside by up to 2 units."""
+    strictly inside, inside within 2e-3 of a bound (under the guard's floor), exactly on
+    a bound (v = v_prev = bound, so 2 v - v_prev is the bound in floating point), or
+    outside by up to 2 units."""
     region = draw(st.sampled_from(REGIONS))
     if region in ("lower", "upper"):
         b = lo if region == "lower" else hi
         return b, b
+    gap = draw(st.floats(1e-6, 2e-3))
     if region == "inside":
         target = draw(st.floats(lo, hi, exclude_min=True, exclude_max=True))
+    elif region.startswith("near"):
+        target = lo + gap if region == "near-lower" else hi - gap
     elif region == "below":
         target = lo - draw(st.floats(1e-3, 2.0))
     else:
@@ -189,6 +185,7 @@ def signal(draw: st.DrawFn, lo: float, hi: float) -> tuple[float, float]:
 
 @st.composite
 def weight_data(draw: st.DrawFn) -> tuple[str, int, int, dict[str, np.ndarray]]:
+    """A named reading, sizes nr <= nu, and the weights' inputs (history, bounds, w)."""
     nu = draw(st.integers(1, 2))
     nr = draw(st.integers(1, nu))
     name = draw(st.sampled_from(sorted(READINGS)))
@@ -201,10 +198,14 @@ def weight_data(draw: st.DrawFn) -> tuple[str, int, int, dict[str, np.ndarray]]:
     data["y"], data["y_prev"] = (np.array(v) for v in zip(*ys, strict=True))
     data["u1"], data["u2"] = (np.array(v) for v in zip(*us, strict=True))
     data["u3"] = np.array([draw(st.floats(-5.0, 5.0)) for _ in range(nu)])
-    # The reference lies strictly inside the output bounds (its steady state is feasible).
+    # The reference lies in the output bounds (where its steady state is feasible). For
+    # the literal readings strictly inside: with w on a bound and y^ = w there, the
+    # literal sigma is |y^ - w| / 0 = 0 / 0 = NaN (the finite-weight check turns that
+    # into a law-failed step too); the guarded readings may have w on a bound.
+    strict = name in LITERAL
     data["w"] = np.array(
         [
-            draw(st.floats(lo, hi, exclude_min=True, exclude_max=True))
+            draw(st.floats(lo, hi, exclude_min=strict, exclude_max=strict))
             for lo, hi in zip(data["ymin"], data["ymax"], strict=True)
         ]
     )
@@ -222,24 +223,29 @@ def _evaluate(name: str, nr: int, nu: int, data: dict[str, np.ndarray]):
 @settings(max_examples=1000, **PROPERTY_SETTINGS)
 @given(weight_data())
 def test_relaxed_weights_are_what_the_reading_guarantees(case) -> None:
-    """For every named reading, at outputs/inputs inside, on and outside the bounds:
+    """For every named reading, at outputs and inputs inside, near (under guard_eps), on
+    and outside the bounds, q and r are never NaN and always > 0, and:
 
-    - guarded readings (distance floored at guard_eps): r is finite and >= c > 0 (the
-      floor bounds c = 1/d by 1/guard_eps), q is never NaN and > 0, and q is finite
-      exactly where the documented formula's exponent is representable: the guard
-      bounds the *distances*, not the exponential, so q = e^sigma c (or e^(sigma c))
-      overflows to +inf once sigma (~ |y^ - w| / guard_eps outside the bounds) passes
-      ~709.8. That is the documented 'non-finite weights' route to a 'law-failed'
-      step (README, docs/statuses.md), not a NaN.
-    - literal readings: off the bounds they behave as the guarded ones (positive, never
-      NaN, finite unless exp overflows). On a bound the literal distance is zero by
-      definition (README: "zero on a bound"; tests/test_readings.py): c = 1/0 = inf on
-      an input bound gives r = q = inf, and sigma = |y^ - w| / 0 = inf on an output bound
-      gives q = inf (w is strictly inside the bounds here, so never 0/0).
+    - guarded readings (distance floored at guard_eps): r is finite, at most
+      c + |du^ - du^p| with c <= 1/guard_eps, and sigma, c are finite everywhere; q is finite
+      exactly where eq. 20's exponent is representable. The guard bounds the
+      *distances*, not the exponential: q = e^sigma c (or e^(sigma c)) overflows to
+      +inf once sigma ~ |y^ - w| / guard_eps passes ln DBL_MAX ~ 709.8, i.e. with y^
+      within guard_eps of a bound or outside, and |y^ - w| > ~0.71 guard_eps / 1e-3.
+      Nothing documents that region; the law's finite-weight check makes such a step
+      'law-failed' (docs/statuses.md); test_guarded_weights_are_finite_everywhere
+      (strict xfail) pins down the minimal counterexample.
+    - literal readings: the same off the bounds. On a bound the literal distance is
+      zero, as documented (README "zero on a bound", tests/test_readings.py): c = 1/0
+      = inf on an input bound gives r = inf and q = inf on the outputs paired with it
+      (all outputs under c_rule 'max'), and sigma = |y^ - w| / 0 = inf on an output
+      bound gives that output's q = inf.
+
+    Either way q and r equal eqs. 18-21 recomputed independently in numpy.
 
     Why: the law's finite-weight check is the only thing between these values and the
-    Hessian; a NaN weight, or an infinity where the guard promises a finite value, would
-    be a silent numerical failure of the reading, not the documented one.
+    Hessian; a NaN weight, or an infinity where the formula has a finite value, would be
+    a numerical failure of the reading that no documented rule accounts for.
     """
     name, nr, nu, data = case
     reading = READINGS[name][0]
@@ -248,56 +254,85 @@ def test_relaxed_weights_are_what_the_reading_guarantees(case) -> None:
             _weights(name, nr, nu)
         return
     q, r = _evaluate(name, nr, nu, data)
-    event(f"q finite: {bool(np.all(np.isfinite(q)))}, {'guarded' if name in GUARDED else 'literal'}")
+    family = "guarded" if name in GUARDED else "literal"
+    event(f"{family}: q finite {bool(np.all(np.isfinite(q)))}")
     assert q.shape == (nr,) and r.shape == (nu,)
     assert not np.any(np.isnan(q)) and not np.any(np.isnan(r)), (q, r)
     assert np.all(q > 0) and np.all(r > 0), (q, r)
-
-    y_hat = 2 * data["y"] - data["y_prev"]
-    u_hat = 2 * data["u1"] - data["u2"]
-    on_y = (y_hat == data["ymin"]) | (y_hat == data["ymax"])
-    on_u = (u_hat == data["umin"]) | (u_hat == data["umax"])
-    literal_on_bound = name in LITERAL and (on_y.any() or on_u.any())
-    if name in GUARDED or not on_u.any():
-        # r = c + |du^ - du^p| (eq. 21) with c = 1 / distance: finite once the distance
-        # is positive, which the guard (floor guard_eps) ensures everywhere.
-        np.testing.assert_allclose(r, _reference_r(name, data), rtol=1e-12, atol=1e-12)
-        if name in GUARDED:
-            assert np.all(r <= 1 / reading.guard_eps + np.abs(_second_difference(name, data)))
+    expected = _reference(name, data)
+    np.testing.assert_allclose(r, expected["r"], rtol=1e-12, atol=1e-12)
+    if name in GUARDED:
+        assert np.all(np.isfinite(r)) and np.all(expected["c"] <= 1 / reading.guard_eps)
+        assert np.all(np.isfinite(expected["overflow"])), expected
     else:
-        assert np.all(r[on_u] == np.inf), r  # literal c = 1 / 0 on an input bound
-    if literal_on_bound:
-        # Documented: a zero literal distance makes sigma or c infinite, hence q = inf
-        # on the outputs it reaches (all of them under c_rule 'max' or an input bound).
-        assert np.any(q == np.inf), q
-        return
-    exponent = _reference_exponents(name, data)
-    assert np.all(np.isfinite(exponent)), exponent
-    below = exponent < LOG_MAX - 1.0
-    above = exponent > LOG_MAX + 1.0
-    assert np.all(np.isfinite(q[below])), (q, exponent)
-    assert np.all(q[above] == np.inf), (q, exponent)
-    np.testing.assert_allclose(np.log(q[below]), exponent[below], rtol=1e-9, atol=1e-9)
+        y_hat = 2 * data["y"] - data["y_prev"]
+        u_hat = 2 * data["u1"] - data["u2"]
+        on_y = (y_hat == data["ymin"]) | (y_hat == data["ymax"])
+        on_u = (u_hat == data["umin"]) | (u_hat == data["umax"])
+        assert np.all(np.isinf(r) == on_u), (r, on_u)
+        on_u_out = on_u if reading.c_rule == "paired" else np.full(nr, on_u.any())
+        assert np.all(np.isinf(expected["overflow"]) == (on_y | on_u_out)), expected
+    representable = expected["overflow"] < LOG_MAX - 1.0
+    overflows = expected["overflow"] > LOG_MAX + 1.0
+    assert np.all(np.isfinite(q[representable])), (q, expected)
+    assert np.all(q[overflows] == np.inf), (q, expected)
+    np.testing.assert_allclose(
+        np.log(q[representable]), expected["log_q"][representable], rtol=1e-9, atol=1e-9
+    )
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="guarded q overflows to inf: the guard floors the distances at guard_eps, not "
+    "the exponent of eq. 20, so sigma = alpha + |y^ - w| / guard_eps > ln DBL_MAX ~ 709.8 "
+    "gives q = inf once y^ is within guard_eps of a bound (or outside) and |y^ - w| > "
+    "~0.71 (guard_eps = 1e-3); undocumented; the law-failed fallback then holds the input",
+)
+def test_guarded_weights_are_finite_everywhere() -> None:
+    """The property one would hope for: a guarded reading's q and r are finite for any
+    finite data, inside, on or outside the bounds. It fails on hypothesis' minimal
+    counterexample (shrunk on the 'bounded' reading; asked here of every guarded one):
+    nr = nu = 1, bounds [-1, 1] on y and u, y = y_prev = -1 (on ymin), w = 0, inputs at
+    rest at 0, alpha = 1: sigma = 1 + 1 / 1e-3 = 1001 and q = e^1001 * 1 = inf.
+
+    Why: the guarded readings exist so that the weights stay usable where the literal
+    ones divide by zero; where they still give inf the law's fallback holds the input,
+    so a run starting at rest on an output bound with its reference more than ~0.71
+    away may never move (test_no_metric_of_a_complete_run_is_nan meets such runs: every
+    step 'law-failed').
+    """
+    data = {
+        "y": np.array([-1.0]),
+        "y_prev": np.array([-1.0]),
+        "u1": np.array([0.0]),
+        "u2": np.array([0.0]),
+        "u3": np.array([0.0]),
+        "w": np.array([0.0]),
+        "ymin": np.array([-1.0]),
+        "ymax": np.array([1.0]),
+        "umin": np.array([-1.0]),
+        "umax": np.array([1.0]),
+        "alpha": np.array(1.0),
+    }
+    for name in sorted(GUARDED):
+        q, r = _evaluate(name, 1, 1, data)
+        assert np.all(np.isfinite(q)) and np.all(np.isfinite(r)), (name, q, r)
 
 
 # ------------------------------------------------------- 2. constrained QP answer
 
 
-@cache
-def _alamir(plant_key: tuple, N: int, q: tuple, r: tuple):  # noqa: ANN202
-    plant = _PLANTS[plant_key]
-    settings_ = AlamirSettings.checked(plant, N, list(q), list(r))
-    formulation = alamir_condensed(plant, settings_)
-    return formulation, formulation.step_data(lean=True)
+_FORMULATIONS: dict[tuple, object] = {}
 
 
-_PLANTS: dict[tuple, Plant] = {}
-
-
-def _key(plant: Plant) -> tuple:
-    key = (plant.A.tobytes(), plant.B.tobytes(), plant.C.tobytes(), plant.A.shape, plant.B.shape)
-    _PLANTS.setdefault(key, plant)
-    return key
+def _alamir(plant: Plant, N: int, q: tuple[float, ...], r: tuple[float, ...]):
+    """The condensed Alamir formulation and its lean step data, built once per
+    (plant, N, q, r): hypothesis revisits examples while it explores and shrinks."""
+    key = (plant.A.tobytes(), plant.B.tobytes(), plant.C.tobytes(), plant.B.shape, N, q, r)
+    if key not in _FORMULATIONS:
+        formulation = alamir_condensed(plant, AlamirSettings.checked(plant, N, q, r))
+        _FORMULATIONS[key] = (formulation, formulation.step_data(lean=True))
+    return _FORMULATIONS[key]
 
 
 @st.composite
@@ -349,9 +384,9 @@ def test_constrained_qp_answer_meets_its_constraints(case) -> None:
     count and verdict against it meaningless.
     """
     plant, N, q, r, params = case
-    formulation, step_data = _alamir(_key(plant), N, q, r)
+    formulation, step_data = _alamir(plant, N, q, r)
     step = step_data(*params)
-    H, A = formulation.shape.H, formulation.shape.A
+    A = formulation.shape.A
     for name in QP_BACKENDS:
         backend = make_backend(name, warm_start=False)
         backend.setup(formulation.shape, step)
@@ -364,12 +399,9 @@ def test_constrained_qp_answer_meets_its_constraints(case) -> None:
         for value, lo, hi in ((rows, step.lower, step.upper), (z, step.lb, step.ub)):
             assert np.all(value >= lo - ROW_RTOL * (1 + np.abs(lo))), (name, value - lo)
             assert np.all(value <= hi + ROW_RTOL * (1 + np.abs(hi))), (name, hi - value)
-        assert np.all(np.isfinite(H @ z))
         if name == "quadprog":
-            active = int(solution.extras.get("constraints_dropped", 0) >= 0) and np.count_nonzero(
-                np.concatenate([solution.y, solution.z]) != 0
-            )
-            event(f"quadprog active constraints: {min(active, 3)}{'+' if active >= 3 else ''}")
+            active = int(np.count_nonzero(np.concatenate([solution.y, solution.z])))
+            event(f"quadprog: {min(active, 3)}{'+' if active >= 3 else ''} active constraints")
 
 
 # ---------------------------------------------------------- 3. metrics of a run
@@ -384,10 +416,26 @@ NOT_CONSTRAINED = {
 }
 
 
-def nan_by_design(kind: str, plant: Plant) -> dict[str, str]:
-    """Columns documented as NaN for this law (docs/metrics.md), with the reason."""
-    if kind in ("relaxed", "unconstrained"):
+NO_GAIN_EVER = {
+    # metrics.py: S_N's range is over "steps where the law had a gain" and activity flags
+    # are NaN "when the controller does not report the flag". A law-failed step applies
+    # the fallback input without a gain or a plan, so when *every* step law-failed
+    # (complete under the default 'fallback' policy) these have no step to range over.
+    # docs/metrics.md says only "NaN (empty) means ... 'no rows'" -- a documentation gap.
+    "sn_min": "no step had a gain (every step law-failed)",
+    "sn_max": "no step had a gain (every step law-failed)",
+    "plan_breaks_y_steps": "no step had a plan to check (every step law-failed)",
+    "plan_breaks_u_steps": "no step had a plan to check (every step law-failed)",
+}
+
+
+def nan_by_design(kind: str, plant: Plant, row: dict[str, object]) -> dict[str, str]:
+    """Columns documented as NaN for this law and run, with the reason."""
+    if kind == "unconstrained":
         return NOT_CONSTRAINED
+    if kind == "relaxed":
+        every_step_failed = row["law_failed_steps"] == row["steps"]
+        return NOT_CONSTRAINED | (NO_GAIN_EVER if every_step_failed else {})
     no_weights = "weight ranges: NaN for laws without per-step diagonal weights (metrics.py)"
     columns = [f"q{i}_{end}" for i in range(1, plant.nr + 1) for end in ("min", "max")]
     columns += [f"r{j}_{end}" for j in range(1, plant.nu + 1) for end in ("min", "max")]
@@ -430,7 +478,7 @@ def _law(kind: str, plant: Plant, N: int, data: st.DataObject):
     r = data.draw(diagonal_weights(plant.nu, 0.01), label="r")
     if kind == "unconstrained":
         return ConstantWeightMPC(plant, N, list(q), list(r))
-    formulation, _ = _alamir(_key(plant), N, q, r)
+    formulation, _ = _alamir(plant, N, q, r)
     return ConstrainedMPC(plant, formulation, make_backend("quadprog"))
 
 
@@ -440,9 +488,10 @@ def test_no_metric_of_a_complete_run_is_nan(case, kind: str, data: st.DataObject
     """A 15-step scenario with one reference step, run by the relaxed law (dense path,
     a random named reading), the constant-weight law, or constrained MPC on quadprog:
     when the run is complete, no float metric is NaN except the columns listed in
-    NAN_BY_DESIGN (documented in docs/metrics.md as NaN where a column does not apply
-    to the law). inf is allowed: settling time is inf when never settled, and weight
-    ranges are inf for a law-failed step of a reading that overflows.
+    `nan_by_design` (docs/metrics.md: NaN where a column does not apply to the law;
+    metrics.py: no step to range over when every step of the relaxed law law-failed).
+    inf is allowed: settling time is inf when never settled (docs/metrics.md), and a
+    weight range is inf after a law-failed step of a reading whose q overflowed.
 
     Why: metrics.csv feeds ratios and verdicts; a NaN in a complete run's row would drop
     it silently from a comparison (NaN compares false) instead of reporting a number.
@@ -454,7 +503,7 @@ def test_no_metric_of_a_complete_run_is_nan(case, kind: str, data: st.DataObject
         row = run_metrics(traj)
     event(f"{kind}: status {row['status']}, complete {row['complete']}")
     assume(row["complete"])
-    allowed = nan_by_design(kind, plant)
+    allowed = nan_by_design(kind, plant, row)
     nan = sorted(
         key
         for key, value in row.items()

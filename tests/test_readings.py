@@ -17,9 +17,9 @@ import pandas as pd
 import pytest
 
 from mpcbench.formulations.relaxed import READINGS, weights_function
-from mpcbench.report import write_results
+from mpcbench.output.report import write_results
 from mpcbench.run import run_study
-from mpcbench.study import load_study
+from mpcbench.studyfile import load_study
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 U_HISTORY = (0.2, 0.1, 0.1)

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mpcbench import robustness
 from mpcbench.cli import main
 from mpcbench.controllers.relaxed import ConstantWeightMPC
+from mpcbench.kinds import robustness
 from mpcbench.plants import get_plant
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate

@@ -15,7 +15,7 @@ from mpcbench.formulations.relaxed import PAPER_LITERAL, READINGS
 from mpcbench.metrics import run_metrics
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
-from mpcbench.study import load_study
+from mpcbench.studyfile import load_study
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 

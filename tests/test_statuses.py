@@ -23,13 +23,13 @@ from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
 from mpcbench.formulations.relaxed import READINGS
 from mpcbench.metrics import run_metrics
 from mpcbench.model import Plant
+from mpcbench.output.report import write_results
 from mpcbench.plants import get_plant
 from mpcbench.qp import check_solution
-from mpcbench.report import write_results
 from mpcbench.run import run_study
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
-from mpcbench.study import study_from_dict
+from mpcbench.studyfile import study_from_dict
 
 
 def one_state(a: float) -> Plant:

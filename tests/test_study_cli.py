@@ -20,11 +20,11 @@ from mpcbench.controllers.base import Controller
 from mpcbench.errors import InputError
 from mpcbench.formulations.relaxed import READINGS
 from mpcbench.model import Plant
-from mpcbench.report import write_results
+from mpcbench.output.report import write_results
 from mpcbench.run import run_study
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import Trajectory, simulate
-from mpcbench.study import load_study, study_from_dict
+from mpcbench.studyfile import load_study, study_from_dict
 
 # --- study text builders -------------------------------------------------------------
 

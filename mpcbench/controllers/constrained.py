@@ -32,6 +32,16 @@ FALLBACKS = ("shifted-plan", "hold")
 ON_INACCURATE = ("fallback", "apply")
 
 
+def check_policies(fallback: object, on_inaccurate: object) -> None:
+    """What to apply when a solve fails, and whether an inaccurate answer is applied."""
+    if fallback not in FALLBACKS:
+        raise InputError(f"controller.fallback: expected one of {FALLBACKS}, got {fallback!r}")
+    if on_inaccurate not in ON_INACCURATE:
+        raise InputError(
+            f"controller.on_inaccurate: expected one of {ON_INACCURATE}, got {on_inaccurate!r}"
+        )
+
+
 class ConstrainedMPC(TwoPhaseStep):
     def __init__(
         self,
@@ -42,12 +52,7 @@ class ConstrainedMPC(TwoPhaseStep):
         fallback: str = "shifted-plan",
         on_inaccurate: str = "fallback",
     ) -> None:
-        if fallback not in FALLBACKS:
-            raise InputError(f"controller.fallback: expected one of {FALLBACKS}, got {fallback!r}")
-        if on_inaccurate not in ON_INACCURATE:
-            raise InputError(
-                f"controller.on_inaccurate: expected one of {ON_INACCURATE}, got {on_inaccurate!r}"
-            )
+        check_policies(fallback, on_inaccurate)
         self.plant = plant
         self.formulation = formulation
         self.backend = backend

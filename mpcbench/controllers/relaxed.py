@@ -43,7 +43,7 @@ from mpcbench.controllers.base import (
 from mpcbench.errors import InputError
 from mpcbench.fastpaths.dense import DensePath
 from mpcbench.formulations.relaxed import Reading, weights_function
-from mpcbench.model import Plant, as_vector
+from mpcbench.model import Plant, diagonal_weights
 
 PATHS = {
     "dense": "closed-form",
@@ -63,12 +63,7 @@ class ConstantWeightMPC(TwoPhaseStep):
 
     def __init__(self, plant: Plant, N: int, q: object, r: object, preview: bool = False) -> None:
         self.plant, self.N, self.preview = plant, N, preview
-        self.q = as_vector(q, "controller.q", plant.nr)
-        self.r = as_vector(r, "controller.r", plant.nu)
-        if np.any(self.q < 0) or np.any(self.r <= 0):
-            raise InputError(
-                "controller.q, controller.r: expected q >= 0 and r > 0 (H positive definite)"
-            )
+        self.q, self.r = diagonal_weights(plant, q, r)
         self._dense = DensePath(plant, N)
         H, F1 = self._dense.hessian(self.q, self.r)
         self._factor = scipy.linalg.cho_factor(H)

@@ -24,7 +24,7 @@ from mpcbench.formulations.qp import (
     tile,
     unconstrained_gain,
 )
-from mpcbench.model import Plant, as_vector, prediction_matrices
+from mpcbench.model import Plant, diagonal_weights, prediction_matrices
 
 
 @dataclass(frozen=True)
@@ -50,10 +50,7 @@ class AlamirSettings:
 
     @classmethod
     def checked(cls, plant: Plant, N: int, q: object, r: object, **soft: object) -> AlamirSettings:
-        q_v = as_vector(q, "controller.q", plant.nr)
-        r_v = as_vector(r, "controller.r", plant.nu)
-        if np.any(q_v < 0) or np.any(r_v <= 0):
-            raise InputError("controller.q, controller.r: expected q >= 0 and r > 0")
+        q_v, r_v = diagonal_weights(plant, q, r)
         settings = cls(N, q_v, r_v, **soft)  # type: ignore[arg-type]
         if settings.slack_l1 < 0 or settings.slack_l2 <= 0:
             raise InputError("controller.slack_l1 >= 0 and controller.slack_l2 > 0 expected")

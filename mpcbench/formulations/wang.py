@@ -21,7 +21,7 @@ import numpy as np
 
 from mpcbench.errors import InputError
 from mpcbench.formulations.qp import QPFormulation, export_qp, parameter_symbols, tile
-from mpcbench.model import Plant, as_vector
+from mpcbench.model import Plant, as_vector, diagonal_weights
 
 
 @dataclass(frozen=True)
@@ -54,10 +54,7 @@ class WangSettings:
         Nc = N if Nc is None else Nc
         if isinstance(Nc, bool) or not isinstance(Nc, int) or not 1 <= Nc <= N:
             raise InputError(f"controller.Nc: expected an integer 1 <= Nc <= N = {N}, got {Nc!r}")
-        q_v = as_vector(q, "controller.q", plant.nr)
-        r_v = as_vector(r, "controller.r", plant.nu)
-        if np.any(q_v < 0) or np.any(r_v <= 0):
-            raise InputError("controller.q, controller.r: expected q >= 0 and r > 0")
+        q_v, r_v = diagonal_weights(plant, q, r)
         inf = np.full(plant.nu, np.inf)
         lo = -inf if dumin is None else as_vector(dumin, "controller.dumin", plant.nu)
         hi = inf if dumax is None else as_vector(dumax, "controller.dumax", plant.nu)

@@ -25,6 +25,8 @@ class BackendInfo:
     description: str
     casadi_plugin: str | None = None
     """For backends behind casadi.conic: the plugin that the casadi build must have."""
+    needs_stages: bool = False
+    """Needs the multi-stage structure (QPShape.stages) of a sparse formulation."""
 
 
 REGISTRY: dict[str, BackendInfo] = {
@@ -95,6 +97,7 @@ REGISTRY: dict[str, BackendInfo] = {
             "pip install casadi",
             "HPIPM through casadi.conic (needs the sparse multi-stage formulation)",
             "hpipm",
+            needs_stages=True,
         ),
         BackendInfo(
             "piqp",

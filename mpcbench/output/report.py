@@ -1,54 +1,25 @@
-"""Write a study's results (the results contract of docs/metrics.md), all or nothing.
-
-Everything goes to a temporary folder beside the target, which then replaces
-`results/<study>/` in one rename, so an interrupted study never leaves a
-half-written result.
-"""
+"""A study's tables, figures and manifest (the results contract of docs/results.md),
+written all or nothing (mpcbench.output.atomic)."""
 
 from __future__ import annotations
 
 import json
 import math
-import os
-import platform
-import shutil
-import subprocess
-import sys
-from collections.abc import Callable
-from datetime import UTC, datetime
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from threadpoolctl import threadpool_info
 
 from mpcbench import solvers
 from mpcbench.formatting import fmt, status_cell, strict_json
+from mpcbench.output.atomic import write_atomically
+from mpcbench.output.readings_report import readings_table
 from mpcbench.paper import PAPER_CASES, PaperCase
-from mpcbench.readings_report import readings_table
+from mpcbench.provenance import environment
 from mpcbench.run import RunResult
 from mpcbench.simulate import Trajectory
-from mpcbench.study import Study, Suite
+from mpcbench.studyfile import Study, Suite
 from mpcbench.verdict import plant_verdict
-
-PACKAGES = (
-    "mpcbench",
-    "casadi",
-    "numpy",
-    "scipy",
-    "control",
-    "pandas",
-    "threadpoolctl",
-    "matplotlib",
-    "osqp",
-    "proxsuite",
-    "cvxpy",
-    "clarabel",
-    "daqp",
-    "quadprog",
-    "numba",
-)
 
 
 def trajectory_frame(traj: Trajectory) -> pd.DataFrame:
@@ -92,23 +63,6 @@ def write_suite_results(
     """Write one or more studies' results into one folder (a suite such as bench_paper:
     metrics.csv has all rows, summary.md one section per study)."""
     return write_atomically(out_dir, lambda staging: _write_all(suite, parts, staging))
-
-
-def write_atomically(out_dir: Path, write: Callable[[Path], None]) -> Path:
-    """Let `write` fill a staging folder beside out_dir, then swap it into place in one
-    rename; on any failure the staging folder is removed and out_dir is untouched."""
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = out_dir.parent / f".{out_dir.name}.tmp"
-    shutil.rmtree(staging, ignore_errors=True)
-    try:
-        staging.mkdir()
-        write(staging)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    _swap_into_place(staging, out_dir)
-    return out_dir
 
 
 def _write_all(
@@ -158,19 +112,10 @@ def metrics_frame(results: list[RunResult]) -> pd.DataFrame:
     ).reset_index(drop=True)
 
 
-def _swap_into_place(staging: Path, out_dir: Path) -> None:
-    previous = out_dir.parent / f".{out_dir.name}.old"
-    shutil.rmtree(previous, ignore_errors=True)
-    if out_dir.exists():
-        os.replace(out_dir, previous)
-    os.replace(staging, out_dir)
-    shutil.rmtree(previous, ignore_errors=True)
-
-
 def _figures(results: list[RunResult], folder: Path) -> list[tuple[str, str]]:
     """Draw the figures; one that cannot be drawn is recorded as (file name, error) and
     the others, and every table, are still written."""
-    from mpcbench.figures import trajectory_figure
+    from mpcbench.output.figures import trajectory_figure
 
     failures: list[tuple[str, str]] = []
     folder.mkdir()
@@ -381,33 +326,6 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
     return lines + [""]
 
 
-def environment() -> dict[str, object]:
-    """Where and with what the numbers were made: commit, CPU, BLAS, package versions."""
-    return {
-        "git_commit": _git_commit(),
-        "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-        "command": sys.argv,
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "cpu": _cpu_name(),
-        "cpu_count": os.cpu_count(),
-        "blas": {
-            "threadpools": threadpool_info(),
-            "threads_in_timed_loop": 1,
-            "env": {
-                k: os.environ.get(k)
-                for k in (
-                    "OPENBLAS_CORETYPE",
-                    "OPENBLAS_L2_SIZE",
-                    "OPENBLAS_NUM_THREADS",
-                    "OMP_NUM_THREADS",
-                )
-            },
-        },
-        "packages": _versions(),
-    }
-
-
 def manifest(study: Study, results: list[RunResult]) -> dict[str, object]:
     plant = study.plant
 
@@ -474,39 +392,22 @@ def _floor(results: list[RunResult]) -> dict[str, float]:
     return {"min": min(values), "max": max(values), "calls_per_run": 2000}
 
 
-def _versions() -> dict[str, str | None]:
-    versions: dict[str, str | None] = {}
-    for name in PACKAGES:
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = None
-    return versions
 
 
-def _git_commit() -> str | None:
-    try:
-        root = Path(__file__).resolve().parent.parent
-        commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!results"],
-            cwd=root,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-        return commit + ("-dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return None
+CONSOLE_COLUMNS = (
+    "plant",
+    "scenario",
+    "controller",
+    "solver",
+    "status",
+    "iae_y1",
+    "iae_y2",
+    "max_viol_y",
+    "max_viol_u",
+    "step_us_median",
+)
 
 
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+def console_table(frame: pd.DataFrame) -> str:
+    """The few columns `run-study` prints when a study is done."""
+    return frame[[c for c in CONSOLE_COLUMNS if c in frame]].to_string(index=False)

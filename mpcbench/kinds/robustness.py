@@ -23,8 +23,8 @@ of IAE / IAE of that baseline.
 
 from __future__ import annotations
 
+import json
 import math
-import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -33,13 +33,15 @@ import numpy as np
 import pandas as pd
 
 from mpcbench import plants
+from mpcbench.controllers.types import ControllerSpec
 from mpcbench.errors import InputError
 from mpcbench.formatting import fmt, strict_json
-from mpcbench.metrics import run_metrics
 from mpcbench.model import Plant
+from mpcbench.output.atomic import write_atomically
+from mpcbench.provenance import environment
+from mpcbench.run import RunItem, RunOptions, RunResult
 from mpcbench.scenario import Scenario
-from mpcbench.simulate import simulate
-from mpcbench.study import ControllerSpec, Study, load_study
+from mpcbench.studyfile import Study, Timing, load_study
 from mpcbench.tolerance import VIOLATION_RTOL
 
 FIELDS = {"name", "kind", "description", "study", "relaxed", "constrained", "sweeps"}
@@ -55,15 +57,11 @@ class Robustness:
     constrained: tuple[ControllerSpec, ...]
     sweeps: dict[str, dict[str, Any]]
     source: Path
+    sha256: str = ""
 
 
-def is_robustness_file(data: dict[str, Any]) -> bool:
-    return data.get("kind") == "robustness"
-
-
-def load_robustness(path: Path) -> Robustness:
+def load(path: Path, data: dict[str, Any], sha256: str) -> Robustness:
     path = Path(path)
-    data = tomllib.loads(path.read_text())
     unknown = set(data) - FIELDS
     if unknown:
         raise InputError(f"robustness: unknown fields {sorted(unknown)}")
@@ -91,6 +89,7 @@ def load_robustness(path: Path) -> Robustness:
         constrained=tuple(pick(c["name"], c["solver"]) for c in constrained),
         sweeps=sweeps,
         source=path,
+        sha256=sha256,
     )
 
 
@@ -172,20 +171,31 @@ def _state_scale(plant: Plant, scenario: Scenario) -> np.ndarray:
     return np.where(scale > 0, scale, 1.0)
 
 
-def _build(spec: ControllerSpec, variant: dict[str, Any], plant: Plant) -> Any:
-    settings = dict(spec.settings)
+def _variant_spec(spec: ControllerSpec, variant: dict[str, Any]) -> ControllerSpec:
     if variant["sweep"] == "alpha":
-        settings["alpha"] = settings["alpha"] * variant["level"]
+        return replace(
+            spec, settings={**spec.settings, "alpha": spec.settings["alpha"] * variant["level"]}
+        )
     if variant["sweep"] == "N":
-        settings["N"] = variant["level"]
-        if "Nc" in settings:  # Wang's control horizon follows N (Nc = N in the studies)
-            settings["Nc"] = variant["level"]
-    return replace(spec, settings=settings).build(plant)
+        return spec.with_horizon(variant["level"])
+    return spec
 
 
-def run_robustness(spec: Robustness, log: bool = True) -> pd.DataFrame:
+UNTIMED = Timing(warmup_steps=0, repeat=1)
+"""Robustness reads statuses and tracking, not times: no warm-up, one record."""
+
+
+def name(spec: Robustness) -> str:
+    return spec.name
+
+
+def warnings(spec: Robustness) -> list[str]:
+    return list(spec.study.warnings)
+
+
+def items(spec: Robustness, options: RunOptions) -> list[RunItem]:
     plant = spec.study.plant
-    rows = []
+    out = []
     for variant in _variants(spec):
         simulated = (
             mismatched_plant(plant, variant["level"], variant["seed"])
@@ -193,44 +203,56 @@ def run_robustness(spec: Robustness, log: bool = True) -> pd.DataFrame:
             else None
         )
         noise = (
-            variant["level"] * _state_scale(plant, variant["scenario"])
-            if (variant["sweep"] == "noise")
+            tuple(variant["level"] * _state_scale(plant, variant["scenario"]))
+            if variant["sweep"] == "noise"
             else 0.0
         )
         specs = [spec.relaxed] + ([] if variant.get("only_relaxed") else list(spec.constrained))
+        tags = tuple((k, variant[k]) for k in ("sweep", "level", "seed"))
         for controller_spec in specs:
-            traj = simulate(
-                plant,
-                variant["scenario"],
-                _build(controller_spec, variant, plant),
-                simulated,
-                noise_std=noise,
-                noise_seed=variant["seed"],
-            )
-            m = run_metrics(traj)
-            rows.append(
-                {
-                    "sweep": variant["sweep"],
-                    "level": variant["level"],
-                    "seed": variant["seed"],
-                    "controller": controller_spec.name,
-                    "solver": m["solver"],
-                    "status": m["status"],
-                    "steps": m["steps"],
-                    # every step done with a finite law; and, besides, within bounds
-                    "bounded": m["status"] in ("ok", "violated"),
-                    "within_bounds": m["status"] == "ok",
-                    "max_viol_y": m["max_viol_y"],
-                    "max_viol_u": m["max_viol_u"],
-                    **{k: v for k, v in m.items() if k.startswith("iae_y")},
-                }
-            )
-            if log:
-                print(
-                    f"  {spec.name}: {variant['sweep']} {variant['level']} "
-                    f"seed {variant['seed']} / {controller_spec.name}: {m['status']}"
+            out.append(
+                RunItem(
+                    spec.name,
+                    plant,
+                    variant["scenario"],
+                    _variant_spec(controller_spec, variant),
+                    UNTIMED,
+                    simulated,
+                    noise,
+                    variant["seed"],
+                    tags,
                 )
+            )
+    return out
+
+
+def runs_frame(spec: Robustness, results: list[RunResult]) -> pd.DataFrame:
+    rows = []
+    for result in results:
+        assert result.item is not None
+        m = result.row
+        rows.append(
+            {
+                **dict(result.item.tags),
+                "controller": result.controller.name,
+                "solver": m["solver"],
+                "status": m["status"],
+                "steps": m["steps"],
+                # every step done with a finite law; and, besides, within bounds
+                "bounded": m["status"] in ("ok", "violated"),
+                "within_bounds": m["status"] == "ok",
+                "max_viol_y": m.get("max_viol_y", math.nan),
+                "max_viol_u": m.get("max_viol_u", math.nan),
+                **{k: v for k, v in m.items() if k.startswith("iae_y")},
+            }
+        )
     return _relative_cost(pd.DataFrame(rows), spec)
+
+
+def write(spec: Robustness, results: list[RunResult], out_dir: Path, options: RunOptions) -> str:
+    frame = runs_frame(spec, results)
+    write_robustness(spec, frame, out_dir)
+    return summary_markdown(spec, frame)
 
 
 def _relative_cost(frame: pd.DataFrame, spec: Robustness) -> pd.DataFrame:
@@ -284,18 +306,13 @@ def summary_markdown(spec: Robustness, frame: pd.DataFrame) -> str:
 
 
 def write_robustness(spec: Robustness, frame: pd.DataFrame, out_dir: Path) -> Path:
-    import hashlib
-    import json
-
-    from mpcbench.report import environment, write_atomically
-
     def write(staging: Path) -> None:
         frame.to_csv(staging / "runs.csv", index=False)
         (staging / "summary.md").write_text(summary_markdown(spec, frame))
         record = {
             "robustness": spec.name,
             "file": str(spec.source),
-            "file_sha256": hashlib.sha256(spec.source.read_bytes()).hexdigest(),
+            "file_sha256": spec.sha256,
             "study_sha256": spec.study.sha256,
             "sweeps": spec.sweeps,
             **environment(),

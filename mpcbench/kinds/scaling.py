@@ -10,9 +10,9 @@ median step time in N (log-log least squares per (n, nu), then the median over t
 
 from __future__ import annotations
 
+import json
 import math
-import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +21,10 @@ import pandas as pd
 
 from mpcbench.errors import InputError
 from mpcbench.formatting import fmt, strict_json
-from mpcbench.run import RunResult, run_study
-from mpcbench.study import Study, study_from_dict, timing_from_dict
+from mpcbench.output.atomic import write_atomically
+from mpcbench.provenance import environment
+from mpcbench.run import RunItem, RunOptions, RunResult, study_items
+from mpcbench.studyfile import Study, study_from_dict, timing_from_dict
 
 FIELDS = {"name", "kind", "description", "seed", "n", "nu", "N", "steps", "relaxed_paths"}
 FIELDS |= {"solvers", "sparse_solvers", "timing", "compiled_max"}
@@ -44,14 +46,10 @@ class Scaling:
     """Largest n and N for the compiled path (its generated code grows with N (n+nu)^3)."""
     timing: dict[str, int]
     source: Path
+    sha256: str = ""
 
 
-def is_scaling_file(data: dict[str, Any]) -> bool:
-    return data.get("kind") == "scaling"
-
-
-def load_scaling(path: Path) -> Scaling:
-    data = tomllib.loads(Path(path).read_text())
+def load(path: Path, data: dict[str, Any], sha256: str) -> Scaling:
     unknown = set(data) - FIELDS
     if unknown:
         raise InputError(f"scaling: unknown fields {sorted(unknown)}")
@@ -82,6 +80,7 @@ def load_scaling(path: Path) -> Scaling:
         compiled_max=dict(data.get("compiled_max", {"n": 8, "N": 160})),
         timing=dict(timing),
         source=Path(path),
+        sha256=sha256,
     )
 
 
@@ -154,18 +153,43 @@ def case_study(spec: Scaling, n: int, nu: int, N: int, index: int) -> Study:
     return study_from_dict(data)
 
 
-def run_scaling(
-    spec: Scaling, log: bool = True
-) -> tuple[pd.DataFrame, list[tuple[Study, list[RunResult]]]]:
-    rows, parts = [], []
-    for index, (n, nu) in enumerate((n, nu) for n in spec.n for nu in spec.nu):
-        for N in spec.N:
-            study = case_study(spec, n, nu, N, index)
-            results = run_study(study, log=log)
-            parts.append((study, results))
-            for result in results:
-                rows.append({"n": n, "nu": nu, "N": N, **result.row})
-    return pd.DataFrame(rows), parts
+def name(spec: Scaling) -> str:
+    return spec.name
+
+
+def warnings(spec: Scaling) -> list[str]:
+    return []
+
+
+def _cases(spec: Scaling) -> list[tuple[int, int, int, Study]]:
+    return [
+        (n, nu, N, case_study(spec, n, nu, N, index))
+        for index, (n, nu) in enumerate((n, nu) for n in spec.n for nu in spec.nu)
+        for N in spec.N
+    ]
+
+
+def items(spec: Scaling, options: RunOptions) -> list[RunItem]:
+    out = []
+    for n, nu, N, study in _cases(spec):
+        tags = (("n", n), ("nu", nu), ("N", N))
+        out += [
+            replace(item, tags=tags) for item in study_items(study, options.timing(study.timing))
+        ]
+    return out
+
+
+def frame_of(results: list[RunResult]) -> pd.DataFrame:
+    rows = [{**dict(r.item.tags), **r.row} for r in results if r.item is not None]
+    return pd.DataFrame(rows)
+
+
+def write(spec: Scaling, results: list[RunResult], out_dir: Path, options: RunOptions) -> str:
+    timing = options.timing(timing_from_dict(spec.timing, "scaling.timing"))
+    spec = replace(spec, timing={"warmup_steps": timing.warmup_steps, "repeat": timing.repeat})
+    frame = frame_of(results)
+    write_scaling(spec, frame, out_dir)
+    return growth_exponents(frame).to_string(index=False)
 
 
 def growth_exponents(frame: pd.DataFrame) -> pd.DataFrame:
@@ -270,10 +294,6 @@ def scaling_figure(frame: pd.DataFrame, path: Path) -> None:
 
 def write_scaling(spec: Scaling, frame: pd.DataFrame, out_dir: Path) -> Path:
     """metrics.csv, summary.md, manifest.json and figures/scaling.png, all or nothing."""
-    import hashlib
-    import json
-
-    from mpcbench.report import environment, write_atomically
 
     def write(staging: Path) -> None:
         (staging / "figures").mkdir(parents=True)
@@ -284,7 +304,7 @@ def write_scaling(spec: Scaling, frame: pd.DataFrame, out_dir: Path) -> Path:
         record = {
             "scaling": spec.name,
             "file": str(spec.source),
-            "file_sha256": hashlib.sha256(spec.source.read_bytes()).hexdigest(),
+            "file_sha256": spec.sha256,
             "grid": {
                 "n": spec.n,
                 "nu": spec.nu,

@@ -56,79 +56,19 @@ from pathlib import Path
 from typing import Any
 
 from mpcbench import solvers
-from mpcbench.controllers.base import Controller
-from mpcbench.controllers.constrained import ConstrainedMPC
 from mpcbench.controllers.relaxed import PATHS as RELAXED_PATHS
-from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
+from mpcbench.controllers.types import DEFAULT_READING, TYPES, ControllerSpec
 from mpcbench.errors import InputError
-from mpcbench.formulations.qp import QPFormulation
-from mpcbench.formulations.relaxed import READINGS, reading_from_spec
+from mpcbench.formulations.relaxed import READINGS
 from mpcbench.model import Plant, as_matrix
 from mpcbench.paper import PAPER_CASES
+from mpcbench.plants import get_plant
 from mpcbench.scenario import Scenario
 
-CONSTRAINED_TYPES = ("alamir", "alamir-sparse", "wang")
-CONTROLLER_TYPES = ("relaxed", "unconstrained", *CONSTRAINED_TYPES)
 COMMON_FIELDS = {"type", "name", "N"}
-TYPE_FIELDS = {
-    "relaxed": {"alpha", "reading", "path", "on_law_failure"},
-    "unconstrained": {"q", "r", "preview"},
-}
-CONSTRAINED_FIELDS = {
-    "q",
-    "r",
-    "preview",
-    "solvers",
-    "warm_start",
-    "fallback",
-    "on_inaccurate",
-    "solver_options",
-}
-SOFT_FIELDS = {"soft_outputs", "slack_l1", "slack_l2"}
-TYPE_FIELDS |= {
-    "alamir": CONSTRAINED_FIELDS | SOFT_FIELDS,
-    "alamir-sparse": CONSTRAINED_FIELDS | SOFT_FIELDS,
-    "wang": CONSTRAINED_FIELDS | {"Nc", "dumin", "dumax"},
-}
-SPARSE_ONLY_BACKENDS = ("hpipm",)
+KINDS = ("study", "suite", "robustness", "scaling")
 SUMMARY_KINDS = ("default", "readings")
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
-
-
-@dataclass(frozen=True)
-class ControllerSpec:
-    """A controller as the study file gives it; `build` makes a fresh instance per run.
-
-    A constrained controller is one spec per backend (`solver` set)."""
-
-    name: str
-    type: str
-    settings: dict[str, Any]
-    solver: str | None = None
-
-    def build(self, plant: Plant) -> Controller:
-        s = self.settings
-        if self.type in CONSTRAINED_TYPES:
-            return _constrained(self, plant)
-        if self.type == "relaxed":
-            controller: Controller = RelaxedMPC(
-                plant,
-                _horizon(s, self.name),
-                _setting(s, "alpha", self.name),
-                reading_from_spec(s.get("reading", "paper-literal")),
-                path=s.get("path", "dense"),
-                on_law_failure=s.get("on_law_failure", "fallback"),
-            )
-        else:
-            controller = ConstantWeightMPC(
-                plant,
-                _horizon(s, self.name),
-                _setting(s, "q", self.name),
-                _setting(s, "r", self.name),
-                preview=bool(s.get("preview", False)),
-            )
-        controller.name = self.name
-        return controller
 
 
 @dataclass(frozen=True)
@@ -194,6 +134,30 @@ class Suite:
     sha256: str
 
 
+def read_file(path: Path) -> tuple[dict[str, Any], str]:
+    """The TOML table of a study file and the SHA-256 of its bytes, read once."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"study file {path}: is a directory, expected a .toml file")
+    if not path.is_file():
+        raise InputError(f"study file {path} does not exist")
+    raw = path.read_bytes()
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise InputError(f"study file {path}: not valid TOML: {exc}") from exc
+    return data, hashlib.sha256(raw).hexdigest()
+
+
+def kind_of(data: dict[str, Any], path: Path | str = "study file") -> str:
+    """The file's kind: its `kind` field; without one, "suite" when it lists studies
+    (`suite = [...]`), else "study"."""
+    kind = data.get("kind", "suite" if "suite" in data else "study")
+    if kind not in KINDS:
+        raise InputError(f"{path}: kind: expected one of {list(KINDS)}, got {kind!r}")
+    return kind
+
+
 def load_study(path: Path) -> Study:
     """Read and validate a study file; raise InputError naming the bad field."""
     loaded = load_study_or_suite(path)
@@ -203,21 +167,21 @@ def load_study(path: Path) -> Study:
 
 
 def load_study_or_suite(path: Path) -> Study | Suite:
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"study file {path} does not exist")
-    raw = path.read_bytes()
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise InputError(f"study file {path}: not valid TOML: {exc}") from exc
-    sha256 = hashlib.sha256(raw).hexdigest()
-    if "suite" in data:
-        return _suite(data, path, sha256)
-    return study_from_dict(data, source=path, sha256=sha256)
+    data, sha256 = read_file(path)
+    return study_from_file(Path(path), data, sha256)
 
 
-def _suite(data: dict[str, Any], source: Path, sha256: str) -> Suite:
+def study_from_file(path: Path, data: dict[str, Any], sha256: str) -> Study | Suite:
+    """A study or a suite from a file already read (`read_file`)."""
+    kind = kind_of(data, path)
+    if kind == "suite":
+        return suite_from_dict({k: v for k, v in data.items() if k != "kind"}, path, sha256)
+    if kind != "study":
+        raise InputError(f"study file {path}: is a {kind} file, not a study")
+    return study_from_dict({k: v for k, v in data.items() if k != "kind"}, path, sha256)
+
+
+def suite_from_dict(data: dict[str, Any], source: Path, sha256: str) -> Suite:
     unknown = set(data) - {"name", "description", "suite", "timing", "relaxed_paths"}
     if unknown:
         raise InputError(f"suite: unknown fields {sorted(unknown)}")
@@ -261,8 +225,7 @@ def study_from_dict(data: dict[str, Any], source: Path | None = None, sha256: st
     controllers = tuple(spec for specs, _ in expanded for spec in specs)
     solver_warnings = tuple(w for _, warnings in expanded for w in warnings)
     for spec in controllers:
-        where = f"controllers ({spec.name}{', ' + spec.solver if spec.solver else ''})"
-        _as_input_error(where, spec.build, plant)  # fail before running
+        spec.check(plant)  # fail before running; builds nothing
     scenario_tables = _scenario_tables(data, base_dir)
     scenarios = tuple(
         _as_input_error(f"scenarios[{i}]", _scenario, s, i, plant)
@@ -322,8 +285,6 @@ def _check_name(name: object, field_name: str) -> str:
 
 
 def _plant(spec: Any, base_dir: Path) -> Plant:
-    from mpcbench.plants import get_plant
-
     if isinstance(spec, str):
         if not spec.endswith(".py"):
             return get_plant(spec)
@@ -362,16 +323,17 @@ def _controllers(spec: dict[str, Any], index: int) -> tuple[list[ControllerSpec]
     """The specs of one [[controllers]] table (one per backend) and skip warnings."""
     where = f"controllers[{index}]"
     kind = spec.get("type")
-    if kind not in CONTROLLER_TYPES:
-        raise InputError(f"{where}.type: expected one of {list(CONTROLLER_TYPES)}, got {kind!r}")
-    unknown = set(spec) - COMMON_FIELDS - TYPE_FIELDS[kind]
+    if kind not in TYPES:
+        raise InputError(f"{where}.type: expected one of {list(TYPES)}, got {kind!r}")
+    unknown = set(spec) - COMMON_FIELDS - TYPES[kind].fields
     if unknown:
         raise InputError(f"{where}: unknown fields {sorted(unknown)} for type {kind!r}")
     settings = {k: v for k, v in spec.items() if k not in ("type", "name")}
     name = _check_name(spec.get("name", kind), f"{where}.name")
+    where = f"controller {name}"
     if kind == "relaxed":
         return _relaxed_specs(name, settings, where), []
-    if kind not in CONSTRAINED_TYPES:
+    if not TYPES[kind].per_backend:
         return [ControllerSpec(name=name, type=kind, settings=settings)], []
     names, warnings = _backend_names(settings.get("solvers", "installed"), kind, where)
     options = settings.get("solver_options", {})
@@ -393,7 +355,7 @@ def _with_paths(study: Study, paths: Any) -> Study:
             continue
         specs = _relaxed_specs(spec.name, {**spec.settings, "path": paths}, "suite.relaxed_paths")
         for expanded in specs:
-            _as_input_error(f"controllers ({spec.name})", expanded.build, study.plant)
+            expanded.check(study.plant)
         controllers += specs
     return replace(study, controllers=tuple(controllers))
 
@@ -401,7 +363,7 @@ def _with_paths(study: Study, paths: Any) -> Study:
 def _relaxed_specs(name: str, settings: dict[str, Any], where: str) -> list[ControllerSpec]:
     """One spec per reading and numeric path. `reading = "all"` (every named reading) or a
     list of names gives one controller per reading, named after it."""
-    readings = settings.get("reading", "paper-literal")
+    readings = settings.get("reading", DEFAULT_READING)
     if readings == "all" or isinstance(readings, list):
         names = list(READINGS) if readings == "all" else readings
         if not names or any(not isinstance(r, str) or r not in READINGS for r in names):
@@ -436,8 +398,8 @@ def _backend_names(value: Any, kind: str, where: str) -> tuple[list[str], list[s
     if value == "installed":
         suits = [
             name
-            for name in solvers.REGISTRY
-            if (name in SPARSE_ONLY_BACKENDS) == (kind == "alamir-sparse")
+            for name, info in solvers.REGISTRY.items()
+            if info.needs_stages == TYPES[kind].stages
         ]
         missing = solvers.missing()
         names = [name for name in suits if name not in missing]
@@ -454,73 +416,6 @@ def _backend_names(value: Any, kind: str, where: str) -> tuple[list[str], list[s
         if not solvers.is_installed(name):
             solvers.make_backend(name)  # raises SolverNotFound with the install hint
     return list(value), []
-
-
-def _constrained(spec: ControllerSpec, plant: Plant) -> ConstrainedMPC:
-    s = dict(spec.settings)
-    assert spec.solver is not None
-    formulation = _formulation(spec.type, plant, _horizon(s, spec.name), s, spec.name)
-    if spec.solver in SPARSE_ONLY_BACKENDS and formulation.shape.stages is None:
-        raise InputError(
-            f"controller {spec.name}: solver {spec.solver} needs the sparse multi-stage "
-            'formulation; use type = "alamir-sparse"'
-        )
-    warm_start = s.get("warm_start", True)
-    if not isinstance(warm_start, bool):
-        raise InputError(f"controller {spec.name}.warm_start: expected true or false")
-    options = s.get("solver_options", {}).get(spec.solver, {})
-    backend = solvers.make_backend(spec.solver, warm_start, options)
-    controller = ConstrainedMPC(
-        plant,
-        formulation,
-        backend,
-        preview=bool(s.get("preview", False)),
-        fallback=s.get("fallback", "shifted-plan"),
-        on_inaccurate=s.get("on_inaccurate", "fallback"),
-    )
-    controller.name = spec.name
-    return controller
-
-
-_FORMULATIONS: dict[tuple[object, ...], QPFormulation] = {}
-"""Formulations already built: every backend of a controller (and every repeat) solves
-the same QP, and building it symbolically costs far more than a run at large N. A
-formulation is read-only once built (each controller makes its own step buffer)."""
-
-
-def _formulation(kind: str, plant: Plant, N: int, s: dict[str, Any], name: str) -> QPFormulation:
-    fields = {k: v for k, v in s.items() if k in {"q", "r", "Nc", "dumin", "dumax"} | SOFT_FIELDS}
-    key = (
-        kind,
-        N,
-        repr(sorted(fields.items())),
-        plant.Ts,
-        *(m.tobytes() + str(m.shape).encode() for m in (plant.A, plant.B, plant.C)),
-    )
-    if key not in _FORMULATIONS:
-        if len(_FORMULATIONS) > 64:
-            _FORMULATIONS.clear()
-        _FORMULATIONS[key] = _build_formulation(kind, plant, N, s, name)
-    return _FORMULATIONS[key]
-
-
-def _build_formulation(
-    kind: str, plant: Plant, N: int, s: dict[str, Any], name: str
-) -> QPFormulation:
-    from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
-    from mpcbench.formulations.wang import WangSettings, wang_delta_u
-
-    q, r = _setting(s, "q", name), _setting(s, "r", name)
-    if kind == "wang":
-        extra = {k: s[k] for k in ("Nc", "dumin", "dumax") if k in s}
-        return wang_delta_u(plant, WangSettings.checked(plant, N, q, r, **extra))
-    soft = {k: s[k] for k in SOFT_FIELDS if k in s}
-    settings = AlamirSettings.checked(plant, N, q, r, **soft)
-    if kind == "alamir-sparse":
-        from mpcbench.formulations.alamir_sparse import alamir_sparse
-
-        return alamir_sparse(plant, settings)
-    return alamir_condensed(plant, settings)
 
 
 def _scenario(spec: dict[str, Any], index: int, plant: Plant) -> Scenario:
@@ -553,19 +448,6 @@ def _scenario(spec: dict[str, Any], index: int, plant: Plant) -> Scenario:
         spec.get("x0"),
         spec.get("u0"),
     )
-
-
-def _horizon(settings: dict[str, Any], name: str) -> int:
-    N = _setting(settings, "N", name)
-    if isinstance(N, bool) or not isinstance(N, int) or N < 1:
-        raise InputError(f"controller {name}.N: expected a positive integer horizon, got {N!r}")
-    return N
-
-
-def _setting(settings: dict[str, Any], key: str, controller: str) -> Any:
-    if key not in settings:
-        raise InputError(f"controller {controller}.{key}: missing")
-    return settings[key]
 
 
 def _required(table: dict[str, Any], key: str, where: str) -> Any:

@@ -1,0 +1,286 @@
+"""Controller types by name: the fields a study may give each, their defaults, a cheap
+check and the build.
+
+    type            law                                           per backend
+    relaxed         the paper's relaxed-weight law (closed form)  no (numeric paths)
+    unconstrained   constant diagonal Q, R, closed form (eq. 14)  no
+    alamir          condensed constrained MPC                     yes
+    alamir-sparse   multi-stage constrained MPC (for HPIPM)       yes
+    wang            Wang's delta-u MPC                            yes
+
+`check` validates every setting against the plant and builds nothing expensive, so a
+study is validated before any run starts and a compiled path compiles at its run, not
+at load. Errors name the controller: `controller alamir/osqp.q: expected 2 numbers`.
+Adding a type is one ControllerType and one line in TYPES.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from mpcbench import solvers
+from mpcbench.controllers.base import Controller, check_law_failure_policy
+from mpcbench.controllers.constrained import ConstrainedMPC, check_policies
+from mpcbench.controllers.relaxed import PATHS as RELAXED_PATHS
+from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
+from mpcbench.errors import InputError
+from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
+from mpcbench.formulations.alamir_sparse import alamir_sparse
+from mpcbench.formulations.qp import QPFormulation
+from mpcbench.formulations.relaxed import reading_from_spec
+from mpcbench.formulations.wang import WangSettings, wang_delta_u
+from mpcbench.model import Plant, check_horizon, diagonal_weights
+
+DEFAULT_READING = "paper-literal"
+"""The reading of a relaxed controller that names none (docs/readings.md)."""
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A controller as the study file gives it; `build` makes a fresh instance per run.
+
+    A constrained controller is one spec per backend (`solver` set); a relaxed one is
+    one spec per reading and numeric path."""
+
+    name: str
+    type: str
+    settings: dict[str, Any]
+    solver: str | None = None
+
+    @property
+    def label(self) -> str:
+        return f"{self.name}/{self.solver}" if self.solver else self.name
+
+    def check(self, plant: Plant) -> None:
+        """Every setting valid for `plant`, or an InputError naming this controller."""
+        _named(self, TYPES[self.type].check, self, plant)
+
+    def build(self, plant: Plant) -> Controller:
+        controller = _named(self, TYPES[self.type].build, self, plant)
+        controller.name = self.name
+        return controller
+
+    def with_horizon(self, N: int) -> ControllerSpec:
+        """The same controller with horizon N (a control horizon equal to N follows it)."""
+        settings = {**self.settings, "N": N}
+        if settings.get("Nc") == self.settings.get("N"):
+            settings["Nc"] = N
+        return replace(self, settings=settings)
+
+
+@dataclass(frozen=True)
+class ControllerType:
+    fields: frozenset[str]
+    """Fields a study may give besides type, name and N."""
+    check: Callable[[ControllerSpec, Plant], None]
+    build: Callable[[ControllerSpec, Plant], Controller]
+    per_backend: bool = False
+    """One run per QP backend (`solvers = [...]`)."""
+    stages: bool = False
+    """Its QP carries the multi-stage structure (backends that need stages suit it)."""
+    defaults: dict[str, Any] = field(default_factory=dict)
+
+
+def horizon(spec: ControllerSpec) -> int:
+    if "N" not in spec.settings:
+        raise InputError("controller.N: missing")
+    return check_horizon(spec.settings["N"])
+
+
+def setting(spec: ControllerSpec, key: str) -> Any:
+    """A setting, its type's default, or an InputError when it has neither."""
+    if key in spec.settings:
+        return spec.settings[key]
+    defaults = TYPES[spec.type].defaults
+    if key not in defaults:
+        raise InputError(f"controller.{key}: missing")
+    return defaults[key]
+
+
+def _named(spec: ControllerSpec, function: Callable[..., Any], *args: Any) -> Any:
+    """Call `function`; an InputError (or a TypeError/ValueError from a wrongly typed
+    value) is raised again with the controller's label in its message."""
+    try:
+        return function(*args)
+    except InputError as exc:
+        raise type(exc)(_with_label(str(exc), spec.label)) from exc
+    except (TypeError, ValueError) as exc:
+        message = f"controller.{spec.type}: a value has the wrong type or form ({exc})"
+        raise InputError(_with_label(message, spec.label)) from exc
+
+
+def _with_label(message: str, label: str) -> str:
+    if message.startswith(f"controller {label}"):
+        return message
+    if message.startswith("controller."):
+        return message.replace("controller.", f"controller {label}.")
+    return f"controller {label}: {message}"
+
+
+# -- relaxed and unconstrained -----------------------------------------------------------
+
+
+def _check_relaxed(spec: ControllerSpec, plant: Plant) -> None:
+    horizon(spec)
+    alpha = setting(spec, "alpha")
+    if isinstance(alpha, bool) or not isinstance(alpha, int | float) or not alpha > 0:
+        raise InputError(f"controller.alpha: expected a positive number, got {alpha!r}")
+    if not np.isfinite(alpha):
+        raise InputError(f"controller.alpha: expected a finite number, got {alpha!r}")
+    reading_from_spec(setting(spec, "reading"))
+    path = setting(spec, "path")
+    if path not in RELAXED_PATHS:
+        raise InputError(f"controller.path: expected one of {list(RELAXED_PATHS)}, got {path!r}")
+    check_law_failure_policy(setting(spec, "on_law_failure"), "controller")
+
+
+def _build_relaxed(spec: ControllerSpec, plant: Plant) -> Controller:
+    return RelaxedMPC(
+        plant,
+        horizon(spec),
+        setting(spec, "alpha"),
+        reading_from_spec(setting(spec, "reading")),
+        path=setting(spec, "path"),
+        on_law_failure=setting(spec, "on_law_failure"),
+    )
+
+
+def _check_unconstrained(spec: ControllerSpec, plant: Plant) -> None:
+    horizon(spec)
+    diagonal_weights(plant, setting(spec, "q"), setting(spec, "r"))
+
+
+def _build_unconstrained(spec: ControllerSpec, plant: Plant) -> Controller:
+    return ConstantWeightMPC(
+        plant,
+        horizon(spec),
+        setting(spec, "q"),
+        setting(spec, "r"),
+        preview=bool(setting(spec, "preview")),
+    )
+
+
+# -- constrained --------------------------------------------------------------------------
+
+SOFT_FIELDS = frozenset({"soft_outputs", "slack_l1", "slack_l2"})
+WANG_FIELDS = frozenset({"Nc", "dumin", "dumax"})
+CONSTRAINED_FIELDS = frozenset(
+    {"q", "r", "preview", "solvers", "warm_start", "fallback", "on_inaccurate", "solver_options"}
+)
+CONSTRAINED_DEFAULTS: dict[str, Any] = {
+    "preview": False,
+    "solvers": "installed",
+    "warm_start": True,
+    "fallback": "shifted-plan",
+    "on_inaccurate": "fallback",
+    "solver_options": {},
+}
+
+
+def _formulation_settings(spec: ControllerSpec, plant: Plant) -> AlamirSettings | WangSettings:
+    N, s = horizon(spec), spec.settings
+    q, r = setting(spec, "q"), setting(spec, "r")
+    if spec.type == "wang":
+        return WangSettings.checked(plant, N, q, r, **{k: s[k] for k in WANG_FIELDS if k in s})
+    return AlamirSettings.checked(plant, N, q, r, **{k: s[k] for k in SOFT_FIELDS if k in s})
+
+
+def _backend(spec: ControllerSpec) -> solvers.Backend:
+    assert spec.solver is not None, "a constrained spec names its backend"
+    warm_start = setting(spec, "warm_start")
+    if not isinstance(warm_start, bool):
+        raise InputError(f"controller.warm_start: expected true or false, got {warm_start!r}")
+    options = setting(spec, "solver_options").get(spec.solver, {})
+    return solvers.make_backend(spec.solver, warm_start, options)
+
+
+def _check_constrained(spec: ControllerSpec, plant: Plant) -> None:
+    _formulation_settings(spec, plant)
+    check_policies(setting(spec, "fallback"), setting(spec, "on_inaccurate"))
+    _backend(spec)
+    if solvers.REGISTRY[spec.solver].needs_stages and not TYPES[spec.type].stages:
+        raise InputError(
+            f"controller.solvers: {spec.solver} needs the sparse multi-stage formulation; "
+            'use type = "alamir-sparse"'
+        )
+
+
+def _build_constrained(spec: ControllerSpec, plant: Plant) -> Controller:
+    _check_constrained(spec, plant)
+    return ConstrainedMPC(
+        plant,
+        formulation(spec, plant),
+        _backend(spec),
+        preview=bool(setting(spec, "preview")),
+        fallback=setting(spec, "fallback"),
+        on_inaccurate=setting(spec, "on_inaccurate"),
+    )
+
+
+FORMULATIONS: dict[str, Callable[[Plant, Any], QPFormulation]] = {
+    "alamir": alamir_condensed,
+    "alamir-sparse": alamir_sparse,
+    "wang": wang_delta_u,
+}
+_BUILT: dict[tuple[object, ...], QPFormulation] = {}
+"""Formulations already built: every backend of a controller (and every repeat) solves
+the same QP, and building it symbolically costs far more than a run at large N. A
+formulation is read-only once built (each controller makes its own step buffer)."""
+
+
+def formulation(spec: ControllerSpec, plant: Plant) -> QPFormulation:
+    """The QP of a constrained spec, built once per (type, settings, plant)."""
+    settings = _formulation_settings(spec, plant)
+    key = (
+        spec.type,
+        repr(settings.as_dict()),
+        plant.Ts,
+        *(m.tobytes() + str(m.shape).encode() for m in (plant.A, plant.B, plant.C)),
+    )
+    if key not in _BUILT:
+        if len(_BUILT) > 64:
+            _BUILT.clear()
+        _BUILT[key] = FORMULATIONS[spec.type](plant, settings)
+    return _BUILT[key]
+
+
+TYPES: dict[str, ControllerType] = {
+    "relaxed": ControllerType(
+        frozenset({"alpha", "reading", "path", "on_law_failure"}),
+        _check_relaxed,
+        _build_relaxed,
+        defaults={"reading": DEFAULT_READING, "path": "dense", "on_law_failure": "fallback"},
+    ),
+    "unconstrained": ControllerType(
+        frozenset({"q", "r", "preview"}),
+        _check_unconstrained,
+        _build_unconstrained,
+        defaults={"preview": False},
+    ),
+    "alamir": ControllerType(
+        CONSTRAINED_FIELDS | SOFT_FIELDS,
+        _check_constrained,
+        _build_constrained,
+        per_backend=True,
+        defaults=CONSTRAINED_DEFAULTS,
+    ),
+    "alamir-sparse": ControllerType(
+        CONSTRAINED_FIELDS | SOFT_FIELDS,
+        _check_constrained,
+        _build_constrained,
+        per_backend=True,
+        stages=True,
+        defaults=CONSTRAINED_DEFAULTS,
+    ),
+    "wang": ControllerType(
+        CONSTRAINED_FIELDS | WANG_FIELDS,
+        _check_constrained,
+        _build_constrained,
+        per_backend=True,
+        defaults=CONSTRAINED_DEFAULTS,
+    ),
+}

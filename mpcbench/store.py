@@ -1,0 +1,98 @@
+"""The run store: one file per finished run, keyed by a hash of everything that decides
+its result, so a study that was killed (SIGKILL, Ctrl-C, a power cut) resumes where it
+stopped.
+
+    results/<study>/runs/<key>.pkl
+
+The key (`run_key`) hashes the plant matrices (nominal and simulated), the scenario's
+arrays, the controller's type, name, settings and backend, the timing protocol, the
+noise, the package versions and the code's git commit; change any of them and the run is
+computed again. A file is written to a temporary name and renamed into place, so a
+killed writer leaves no half-file under a key. The store holds pickles the runner wrote
+itself; do not load stores from elsewhere.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpcbench.errors import InputError
+
+FORMAT = 1
+"""Bumped when what a stored run holds changes; older files are then recomputed."""
+
+
+def fingerprint(value: Any) -> Any:
+    """A JSON-able, order-stable stand-in for `value`: arrays by shape, dtype and hash."""
+    if isinstance(value, np.ndarray):
+        data = np.ascontiguousarray(value)
+        digest = hashlib.sha256(data.tobytes()).hexdigest()
+        return {"shape": list(data.shape), "dtype": str(data.dtype), "sha256": digest}
+    if isinstance(value, dict):
+        return {str(k): fingerprint(v) for k, v in sorted(value.items(), key=lambda i: str(i[0]))}
+    if isinstance(value, list | tuple):
+        return [fingerprint(v) for v in value]
+    if isinstance(value, float | int | str | bool) or value is None:
+        return value
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"run key: cannot fingerprint {type(value).__name__}")
+
+
+def run_key(parts: dict[str, Any]) -> str:
+    text = json.dumps(fingerprint({"format": FORMAT, **parts}), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+class RunStore:
+    """Finished runs of one results folder. `RunStore(None)` keeps nothing."""
+
+    def __init__(self, folder: Path | None) -> None:
+        self.folder = folder
+
+    def prepare(self) -> None:
+        """Create the folder and prove it writable, before any run starts."""
+        if self.folder is None:
+            return
+        probe = self.folder / ".write-probe"
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as exc:
+            raise InputError(
+                f"results directory {self.folder.parent}: not writable ({exc.strerror})"
+            ) from exc
+        for stale in self.folder.glob("*.tmp"):  # a writer killed mid-write
+            stale.unlink(missing_ok=True)
+
+    def get(self, key: str) -> Any | None:
+        if self.folder is None:
+            return None
+        path = self.folder / f"{key}.pkl"
+        try:
+            with path.open("rb") as file:
+                stored = pickle.load(file)
+        except (OSError, EOFError, pickle.UnpicklingError, AttributeError, ImportError):
+            return None  # missing, or unreadable: computed again
+        if not isinstance(stored, dict) or stored.get("key") != key:
+            return None
+        return stored["result"]
+
+    def put(self, key: str, result: Any) -> None:
+        if self.folder is None:
+            return
+        path = self.folder / f"{key}.pkl"
+        temporary = path.with_suffix(f".{os.getpid()}.tmp")
+        with temporary.open("wb") as file:
+            pickle.dump({"key": key, "result": result}, file, protocol=pickle.HIGHEST_PROTOCOL)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
