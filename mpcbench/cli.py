@@ -1,8 +1,8 @@
 """`run-study [STUDY.toml ...]`: run studies and write results/<name>/.
 
-Exit codes (docs/cli.md): 0 every run finished its scenario (status ok or violated);
-1 some runs failed (error, law-failed, diverged), results written; 2 bad input, nothing
-run; 130 interrupted (Ctrl-C), finished runs kept in the run store.
+Exit codes (docs/cli.md): 0 every run produced its result (whatever the law did: ok,
+violated, law-failed, diverged); 1 some runs raised (status error), results written;
+2 bad input, nothing run; 130 interrupted (Ctrl-C), finished runs kept in the run store.
 """
 
 from __future__ import annotations
@@ -79,7 +79,8 @@ def _parser() -> argparse.ArgumentParser:
         prog="run-study",
         description="Run mpcbench studies. With no study file, runs the bundled paper studies "
         f"({', '.join(PAPER_STUDIES)}).",
-        epilog="Exit codes: 0 all runs finished, 1 some runs failed (results written), "
+        epilog="Exit codes: 0 every run gave its result, 1 some runs raised (status error; "
+        "results written), "
         "2 bad input (nothing run), 130 interrupted (finished runs kept; run again to resume).",
         allow_abbrev=False,
     )

@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
+import scipy.optimize
 
+from mpcbench.model import prediction_matrices
+from mpcbench.simulate import Trajectory
 from mpcbench.tolerance import violated, violation_amount
-
-if TYPE_CHECKING:
-    from mpcbench.simulate import Trajectory
 
 STEP_TOL = 1e-12
 """Reference changes smaller than this are not steps (no overshoot or settling to measure)."""
@@ -323,3 +322,38 @@ def _solver_stats(traj: Trajectory) -> dict[str, object]:
         "iterations_max": stat(column("iterations"), 100),
         "primal_residual_max": stat(column("primal_residual"), 100),
     }
+
+
+def avoidable_violation_steps(traj: Trajectory, N: int) -> int:
+    """Steps k whose applied input led to an output violation at k + 1 (beyond the
+    tolerance, against the bounds the controller was given at k) although the
+    hard-constrained problem of step k was feasible: some input sequence inside the input
+    bounds keeps the predicted outputs y(k+1..k+N) inside the output bounds. This is the
+    standard test for soft-constraint schemes. Feasibility is an LP solved by HiGHS
+    (scipy.optimize.linprog), independent of every QP backend; it is asked only at the
+    steps that did violate."""
+    plant = traj.plant
+    pr = prediction_matrices(plant, N)
+    applied = np.all(np.isfinite(traj.u), axis=1)
+    count = 0
+    for k in range(len(traj.t) - 1):
+        if not applied[k] or not violated(traj.y[k + 1], traj.ymin[k], traj.ymax[k]).any():
+            continue
+        if _hard_problem_feasible(pr.CPhi @ traj.x[k], pr.CPsi, traj, k, N):
+            count += 1
+    return count
+
+
+def _hard_problem_feasible(
+    free: np.ndarray, CPsi: np.ndarray, traj: Trajectory, k: int, N: int
+) -> bool:
+    ymin, ymax = np.tile(traj.ymin[k], N), np.tile(traj.ymax[k], N)
+    box = list(zip(np.tile(traj.umin[k], N), np.tile(traj.umax[k], N), strict=True))
+    result = scipy.optimize.linprog(
+        np.zeros(CPsi.shape[1]),
+        A_ub=np.vstack([CPsi, -CPsi]),
+        b_ub=np.concatenate([ymax - free, free - ymin]),
+        bounds=box,
+        method="highs",
+    )
+    return result.status == 0

@@ -40,10 +40,11 @@ def as_vector(value: object, field_name: str, length: int) -> np.ndarray:
     return vector
 
 
-MAX_HORIZON = 1000
-"""Largest prediction horizon accepted. The condensed QP is dense in N nu variables and
-its symbolic build grows as N^2 (N = 1000 on the 747: about a minute and 1 GB); larger
-horizons are refused up front rather than hanging at load time."""
+MAX_HORIZON = 200
+"""Largest prediction horizon accepted. The symbolic build of the condensed QP grows
+about as N^3: on the 747 (2 inputs) here it takes 0.8 s at N = 50, 5.3 s at N = 100 and
+45 s at N = 200, so N = 5000 would not finish in a day. Larger horizons are refused
+before any run starts instead of hanging."""
 
 
 def check_horizon(N: object, where: str = "controller.N") -> int:

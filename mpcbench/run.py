@@ -21,9 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mpcbench.activity import avoidable_violation_steps
 from mpcbench.controllers.types import ControllerSpec
-from mpcbench.metrics import repeat_timing, run_metrics
+from mpcbench.metrics import avoidable_violation_steps, repeat_timing, run_metrics
 from mpcbench.model import Plant
 from mpcbench.provenance import git_commit, package_versions
 from mpcbench.scenario import Scenario
@@ -105,8 +104,9 @@ class Executed:
 
     @property
     def failed(self) -> list[RunResult]:
-        """Runs that did not finish their scenario (error, law-failed, diverged)."""
-        return [r for r in self.results if r.row.get("status") not in ("ok", "violated")]
+        """Runs that raised (status `error`): no result. A law that fails, diverges or
+        violates a bound is a result about the law (docs/statuses.md), not a failed run."""
+        return [r for r in self.results if r.row.get("status") == "error"]
 
 
 def study_items(study: Study, timing: Timing | None = None) -> list[RunItem]:
@@ -176,7 +176,7 @@ def run_one(item: RunItem) -> RunResult:
     trajectory is kept, timing pools all, and the row says whether the repeats applied
     the same inputs (repeat_u_max_diff). After the runs: the harness floor measured just
     before them (floor_us_median: an empty controller timed the same way) and the
-    avoidable output violations (mpcbench.activity.avoidable_violation_steps)."""
+    avoidable output violations (mpcbench.metrics.avoidable_violation_steps)."""
     spec, plant, scenario = item.controller, item.plant, item.scenario
     recorded = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     noise = np.asarray(item.noise_std, dtype=float)

@@ -56,7 +56,7 @@ class Scenario:
         w = np.empty((horizon, plant.nr))
         ref_changes = []
         for i, t, value in _sorted_from_zero(reference, f"{where}: reference"):
-            k = _step_index(t, plant.Ts, f"{where}: reference[{i}].t")
+            k = _acting_step(t, plant.Ts, steps, duration_s, f"{where}: reference[{i}].t")
             vec = as_vector(value, f"{where}: reference[{i}].w", plant.nr)
             w[k:] = vec
             ref_changes.append((float(t), tuple(vec.tolist())))
@@ -64,7 +64,7 @@ class Scenario:
         schedule = {key: np.full((horizon, size), np.nan) for key, size in sizes.items()}
         bound_changes = []
         for i, t, entry in _sorted_from_zero(bounds, f"{where}: bounds"):
-            k = _step_index(t, plant.Ts, f"{where}: bounds[{i}].t")
+            k = _acting_step(t, plant.Ts, steps, duration_s, f"{where}: bounds[{i}].t")
             unknown = set(entry) - set(sizes)
             if unknown:
                 raise InputError(f"{where}: bounds[{i}] has unknown fields {sorted(unknown)}")
@@ -72,7 +72,7 @@ class Scenario:
                 raise InputError(f"{where}: bounds[0] (t = 0) must give all of {sorted(sizes)}")
             change = {}
             for key, value in entry.items():
-                vec = as_vector(value, f"{where}: bounds[{i}].{key}", sizes[key])
+                vec = _bound_vector(value, f"{where}: bounds[{i}].{key}", sizes[key])
                 schedule[key][k:] = vec
                 change[key] = tuple(vec.tolist())
             bound_changes.append((float(t), change))
@@ -150,3 +150,33 @@ def _sorted_from_zero(
     if len(set(times)) != len(times):
         raise InputError(f"{field_name}: two entries at the same time")
     return ordered
+
+
+NO_BOUND_HINT = (
+    "infinite bounds are not supported (the relaxed law's weights are distances to finite "
+    "bounds); for 'no bound' write a value far outside the operating range, e.g. 1e6"
+)
+
+
+def _bound_vector(value: object, field_name: str, length: int) -> np.ndarray:
+    """A bound vector; inf or NaN is refused with how to write 'no bound'."""
+    try:
+        data = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        data = np.zeros(0)
+    if data.size == length and not np.all(np.isfinite(data)):
+        raise InputError(f"{field_name}: contains NaN or inf; {NO_BOUND_HINT}")
+    return as_vector(value, field_name, length)
+
+
+def _acting_step(t: object, Ts: float, steps: int, duration_s: float, field_name: str) -> int:
+    """The step at which a change at time t acts; one at or after the end of the run
+    would never act and is refused rather than dropped."""
+    k = _step_index(t, Ts, field_name)
+    if k >= steps:
+        raise InputError(
+            f"{field_name}: t = {t} s is not before duration_s = {duration_s} s, "
+            "so the change would never act"
+        )
+    return k
+

@@ -56,7 +56,8 @@ from pathlib import Path
 from typing import Any
 
 from mpcbench import solvers
-from mpcbench.controllers.relaxed import PATHS as RELAXED_PATHS
+from mpcbench.controllers.relaxed_paths import PATHS as RELAXED_PATHS
+from mpcbench.controllers.relaxed_paths import SOLVER_NAMES
 from mpcbench.controllers.types import DEFAULT_READING, TYPES, ControllerSpec
 from mpcbench.errors import InputError
 from mpcbench.formulations.relaxed import READINGS
@@ -386,7 +387,7 @@ def _relaxed_specs(name: str, settings: dict[str, Any], where: str) -> list[Cont
             name=name,
             type="relaxed",
             settings={**settings, "path": p},
-            solver=RELAXED_PATHS[p] if len(paths) > 1 else None,
+            solver=SOLVER_NAMES[p] if len(paths) > 1 else None,
         )
         for p in paths
     ]

@@ -16,9 +16,8 @@ from test_constrained import _output_bound_scenario, _run
 from test_formulation import make_plant
 from test_statuses import ZeroInput
 
-from mpcbench.activity import avoidable_violation_steps
 from mpcbench.controllers.relaxed import ConstantWeightMPC
-from mpcbench.metrics import run_metrics
+from mpcbench.metrics import avoidable_violation_steps, run_metrics
 from mpcbench.plants import get_plant
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate

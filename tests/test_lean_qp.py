@@ -22,11 +22,11 @@ from mpcbench.formulations.alamir_sparse import alamir_sparse
 from mpcbench.formulations.qp import PARAMETERS, QPFormulation, StepData
 from mpcbench.formulations.wang import WangSettings, wang_delta_u
 from mpcbench.model import Plant
-from mpcbench.plants import get_plant
+from mpcbench.plants import BUNDLED, get_plant
 from mpcbench.qp import QPStep, check_solution, check_step_data
 from mpcbench.simulate import simulate
 
-PLANTS = ["tape_transport", "boeing747_lateral"]
+PLANTS = list(BUNDLED)
 KINDS = ["alamir", "alamir-soft", "alamir-sparse", "wang", "wang-du"]
 FIELDS = ("f", "lower", "upper", "lb", "ub")
 # Lean data against the CasADi Function, relative to 1 + |value| (the brief asks 1e-12).

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+from mpcbench.errors import InputError
 from mpcbench.model import prediction_matrices
-from mpcbench.plants import boeing747_lateral, get_plant, tape_transport
+from mpcbench.plants import BUNDLED, boeing747_lateral, get_plant, tape_transport
 from mpcbench.studyfile import load_study
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
@@ -42,7 +43,7 @@ def test_747_matches_the_published_matrices() -> None:
     assert plant.output_names == ("yaw_rate", "bank_angle")
 
 
-@pytest.mark.parametrize("name", ["boeing747_lateral", "tape_transport"])
+@pytest.mark.parametrize("name", list(BUNDLED))
 def test_discretisation_is_zero_order_hold(name: str) -> None:
     plant = get_plant(name)
     A_ref, B_ref = van_loan_zoh(plant.Ac, plant.Bc, plant.Ts)
@@ -103,3 +104,26 @@ def test_prediction_matrices_match_the_model_recursion() -> None:
     )
     moves = np.concatenate([U[:2], np.diff(U.reshape(N, 2), axis=0).reshape(-1)])
     np.testing.assert_allclose(pr.D @ U, moves)
+
+
+@pytest.mark.parametrize("name", list(BUNDLED))
+def test_every_bundled_plant_has_the_one_factory_signature(name: str) -> None:
+    """plant(parameters) with declared PARAMETERS: the default is the declared values,
+    rebuilding from them gives the same matrices, a changed value changes the model and
+    an unknown name is refused (what generic model mismatch relies on)."""
+    module = BUNDLED[name]
+    plant = module.plant()
+    assert plant.name == name and plant.parameters == module.PARAMETERS
+    again = module.plant(dict(module.PARAMETERS))
+    np.testing.assert_array_equal(again.A, plant.A)
+    first = next(iter(module.PARAMETERS))
+    changed = module.plant({first: module.PARAMETERS[first] * 1.5})
+    assert not np.array_equal(changed.A, plant.A) or not np.array_equal(changed.B, plant.B)
+    with pytest.raises(InputError, match="unknown parameters"):
+        module.plant({"no_such_parameter": 1.0})
+
+
+def test_747_parameters_are_the_nonzero_derivatives() -> None:
+    # Source: eq. 24 has 12 nonzero entries in Ac and 5 in Bc.
+    names = boeing747_lateral.PARAMETERS
+    assert len(names) == 17 and names["Ac12"] == -0.9968 and names["Bc32"] == 0.143

@@ -14,9 +14,11 @@ import pytest
 
 from mpcbench.errors import InputError, SolverNotFound
 from mpcbench.qp import QPShape, QPStep, check_solution
-from mpcbench.solvers import is_installed, make_backend
+from mpcbench.solvers import REGISTRY, is_installed, make_backend
 
-BACKENDS = ["osqp", "proxsuite", "cvxpy-osqp", "cvxpy-clarabel", "daqp", "quadprog"]
+BACKENDS = [name for name, info in REGISTRY.items() if not info.needs_stages]
+"""Every registered backend that takes a plain QP (HPIPM needs a multi-stage one and is
+tested on the sparse formulation in test_casadi_conic.py)."""
 
 # Largest accepted |x - x_ref| and |dual - dual_ref|, relative to 1 + |ref|_inf.
 TOLERANCE = {
@@ -26,6 +28,9 @@ TOLERANCE = {
     "osqp": 1e-5,
     "cvxpy-osqp": 1e-5,
     "cvxpy-clarabel": 1e-5,
+    "qpoases": 1e-6,
+    "piqp": 1e-6,
+    "hildreth": 1e-5,
 }
 KKT_TOL = 1e-9
 

@@ -25,8 +25,8 @@ import numpy as np
 from mpcbench import solvers
 from mpcbench.controllers.base import Controller, check_law_failure_policy
 from mpcbench.controllers.constrained import ConstrainedMPC, check_policies
-from mpcbench.controllers.relaxed import PATHS as RELAXED_PATHS
 from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
+from mpcbench.controllers.relaxed_paths import PATHS as RELAXED_PATHS
 from mpcbench.errors import InputError
 from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
 from mpcbench.formulations.alamir_sparse import alamir_sparse

@@ -13,6 +13,7 @@ import pandas as pd
 from mpcbench import solvers
 from mpcbench.formatting import fmt, status_cell, strict_json
 from mpcbench.output.atomic import write_atomically
+from mpcbench.output.figures import trajectory_figure
 from mpcbench.output.readings_report import readings_table
 from mpcbench.paper import PAPER_CASES, PaperCase
 from mpcbench.provenance import environment
@@ -115,8 +116,6 @@ def metrics_frame(results: list[RunResult]) -> pd.DataFrame:
 def _figures(results: list[RunResult], folder: Path) -> list[tuple[str, str]]:
     """Draw the figures; one that cannot be drawn is recorded as (file name, error) and
     the others, and every table, are still written."""
-    from mpcbench.output.figures import trajectory_figure
-
     failures: list[tuple[str, str]] = []
     folder.mkdir()
     drawn: set[tuple[str, str, str]] = set()

@@ -320,6 +320,7 @@ class CasadiConicBackend:
             "plugin": self.plugin,
             "interface": "casadi.conic",
             "casadi": ca.__version__,
+            "version": ca.__version__,
             "warm_start": self.warm_start,
             "warm_start_effect": warm if self.warm_start else "cold start every step",
             "options": dict(self.options),

@@ -108,6 +108,8 @@ class HildrethBackend:
     def settings(self) -> dict[str, object]:
         return {
             "backend": self.name,
+            "package": "mpcbench (numba-compiled)",
+            "version": numba.__version__,
             "max_sweeps": self.max_sweeps,
             "tol": self.tol,
             "warm_start": self.warm_start,

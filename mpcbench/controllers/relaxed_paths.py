@@ -1,0 +1,236 @@
+"""The relaxed law's numeric paths, behind one interface.
+
+Every path is a whole step of the law, from the measured state, reference and bounds
+to the applied input: the weights of eqs. 18-21, the minimiser of eq. 14, the optional
+saturation and the law's history (y(k-1), u(k-1..k-3)). RelaxedMPC only calls it:
+
+    reset(x0, u0, alpha)        history at rest before k = 0
+    compute(x, w_tilde, bounds) -> u        the timed window
+    answer() -> PathAnswer      that step's u, K_N (None: not computed), q, r, status
+    set_last_input(u)           the fallback input replaces u(k-1) in the history
+
+    name        solver column           how
+    dense       closed-form             weights by CasADi, one LAPACK posv (fastpaths/dense)
+    riccati     closed-form-riccati     weights by CasADi, Riccati recursion, O(N);
+                                        a step it cannot factor goes to the dense solve
+    compiled    closed-form-compiled    weights and recursion as generated C
+                                        (fastpaths/compiled); without a C compiler the
+                                        dense path, with one message
+
+Adding a path is one class here and one line in PATHS.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import casadi as ca
+import numpy as np
+
+from mpcbench.controllers.base import Bounds
+from mpcbench.errors import CompilerUnavailable
+from mpcbench.fastpaths.compiled import CompiledPath
+from mpcbench.fastpaths.dense import DensePath
+from mpcbench.fastpaths.riccati import RiccatiPath
+from mpcbench.formulations.relaxed import Reading, weights_function
+from mpcbench.model import Plant
+
+
+@dataclass(frozen=True)
+class PathAnswer:
+    """One step's results, copied out of the path's buffers."""
+
+    u: np.ndarray
+    K_N: np.ndarray | None
+    q: np.ndarray
+    r: np.ndarray
+    status: str
+
+
+class RelaxedPath(Protocol):
+    name: str
+    solver: str
+    solve_ns: int
+    """Time of the minimiser alone (compiled: of the whole call), for diagnostics."""
+
+    def reset(self, x0: np.ndarray, u0: np.ndarray, alpha: float) -> None: ...
+
+    def compute(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> np.ndarray: ...
+
+    def answer(self) -> PathAnswer: ...
+
+    def set_last_input(self, u: np.ndarray) -> None: ...
+
+
+class PackedWeights:
+    """The weights Function (eqs. 18-21) over one packed input vector
+
+        [y | y_prev | u(k-1) | u(k-2) | u(k-3) | w(k+1) | ymin | ymax | umin | umax | alpha]
+
+    called through a bound buffer: a step writes y and its data with two copies, and the
+    law's history (y_prev and the three inputs) stays where the Function reads it."""
+
+    def __init__(self, nr: int, nu: int, reading: Reading) -> None:
+        function = weights_function(nr, nu, reading)
+        sizes = [function.nnz_in(i) for i in range(function.n_in())]
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        packed = ca.SX.sym("data", int(offsets[-1]))
+        parts = [packed[int(offsets[i]) : int(offsets[i + 1])] for i in range(len(sizes))]
+        q, r = function(*parts)
+        self.function = ca.Function("relaxed_weights_packed", [packed], [ca.vertcat(q, r)])
+        self.data = np.zeros(int(offsets[-1]))
+        self.out = np.zeros(nr + nu)
+        self._buffer, self.trigger = self.function.buffer()
+        self._buffer.set_arg(0, memoryview(self.data))
+        self._buffer.set_res(0, memoryview(self.out))
+        o = offsets
+        self.y, self.y_prev = self.data[o[0] : o[1]], self.data[o[1] : o[2]]
+        self.u1, self.inputs = self.data[o[2] : o[3]], self.data[o[2] : o[5]]
+        self.step = self.data[o[5] : o[10]]  # w(k+1), ymin, ymax, umin, umax
+        self.alpha = self.data[o[10] : o[11]]
+        self.q, self.r = self.out[:nr], self.out[nr:]
+        self._nu = nu
+
+    def reset(self, y0: np.ndarray, u0: np.ndarray, alpha: float) -> None:
+        self.y_prev[:] = y0
+        self.inputs[:] = np.tile(u0, 3)
+        self.alpha[0] = alpha
+
+    def shift(self, u: np.ndarray) -> None:
+        """The history after applying u: y_prev = y, u(k-1) = u, older inputs move back."""
+        nu = self._nu
+        self.inputs[nu:] = self.inputs[:-nu]
+        self.u1[:] = u
+        self.y_prev[:] = self.y
+
+
+Minimiser = Callable[
+    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    tuple[np.ndarray, np.ndarray | None, str],
+]
+"""(q, r, x, u_prev, w_tilde) -> (u, K_N or None, status)."""
+
+
+class WeightsThenMinimiser:
+    """The numpy paths: the weights Function, then a minimiser of eq. 14."""
+
+    def __init__(
+        self, name: str, solver: str, plant: Plant, reading: Reading, minimise: Minimiser
+    ) -> None:
+        self.name, self.solver = name, solver
+        self.weights = PackedWeights(plant.nr, plant.nu, reading)
+        self._C = np.ascontiguousarray(plant.C, dtype=float)
+        self._saturate = reading.saturate_input
+        self._minimise = minimise
+        self.solve_ns = 0
+        self._answer: tuple[np.ndarray, np.ndarray | None, str] | None = None
+
+    def reset(self, x0: np.ndarray, u0: np.ndarray, alpha: float) -> None:
+        self.weights.reset(self._C @ np.asarray(x0, dtype=float), np.array(u0, float), alpha)
+        self._answer, self.solve_ns = None, 0
+
+    def compute(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> np.ndarray:
+        weights = self.weights
+        np.matmul(self._C, x, out=weights.y)
+        np.concatenate(
+            (w_tilde[0], bounds.ymin, bounds.ymax, bounds.umin, bounds.umax), out=weights.step
+        )
+        weights.trigger()
+        start = time.perf_counter_ns()
+        u, K_N, status = self._minimise(weights.q, weights.r, x, weights.u1, w_tilde)
+        self.solve_ns = time.perf_counter_ns() - start
+        if self._saturate:
+            u = np.minimum(np.maximum(u, bounds.umin), bounds.umax)
+        weights.shift(u)
+        self._answer = (u, K_N, status)
+        return u
+
+    def answer(self) -> PathAnswer:
+        assert self._answer is not None, "compute() first"
+        u, K_N, status = self._answer
+        return PathAnswer(
+            u.copy(),
+            None if K_N is None else K_N.copy(),
+            self.weights.q.copy(),
+            self.weights.r.copy(),
+            status,
+        )
+
+    def set_last_input(self, u: np.ndarray) -> None:
+        self.weights.u1[:] = u
+
+
+class Compiled:
+    """The generated-C step (weights, Riccati recursion, saturation, history)."""
+
+    name, solver = "compiled", "closed-form-compiled"
+
+    def __init__(self, path: CompiledPath) -> None:
+        self._path = path
+        self.solve_ns = 0
+
+    def reset(self, x0: np.ndarray, u0: np.ndarray, alpha: float) -> None:
+        self._path.reset(x0, u0, alpha)
+        self.solve_ns = 0
+
+    def compute(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> np.ndarray:
+        start = time.perf_counter_ns()
+        u = self._path.compute(x, w_tilde, bounds.ymin, bounds.ymax, bounds.umin, bounds.umax)
+        self.solve_ns = time.perf_counter_ns() - start
+        return u
+
+    def answer(self) -> PathAnswer:
+        p = self._path
+        return PathAnswer(p.u.copy(), p.K_N.copy(), p.q.copy(), p.r.copy(), "ok")
+
+    def set_last_input(self, u: np.ndarray) -> None:
+        self._path.set_last_input(u)
+
+
+def dense_path(plant: Plant, N: int, reading: Reading, dense: DensePath) -> RelaxedPath:
+    def minimise(q, r, x, u_prev, w):  # type: ignore[no-untyped-def]
+        u, status = dense.solve(q, r, x, u_prev, w)
+        return u, None, status
+
+    return WeightsThenMinimiser("dense", "closed-form", plant, reading, minimise)
+
+
+def riccati_path(plant: Plant, N: int, reading: Reading, dense: DensePath) -> RelaxedPath:
+    riccati = RiccatiPath(plant, N)
+
+    def minimise(q, r, x, u_prev, w):  # type: ignore[no-untyped-def]
+        try:
+            u, K_N = riccati.solve(q, r, x, u_prev, w)
+            return u, K_N, "ok"
+        except np.linalg.LinAlgError:  # the dense solve answers and flags the step
+            u, status = dense.solve(q, r, x, u_prev, w)
+            return u, None, status
+
+    return WeightsThenMinimiser("riccati", "closed-form-riccati", plant, reading, minimise)
+
+
+def compiled_path(plant: Plant, N: int, reading: Reading, dense: DensePath) -> RelaxedPath:
+    try:
+        return Compiled(CompiledPath(plant, N, reading))
+    except CompilerUnavailable as exc:
+        print(
+            f"relaxed law: compiled path unavailable ({exc}); using the dense path", file=sys.stderr
+        )
+        return dense_path(plant, N, reading, dense)
+
+
+PATHS: dict[str, Callable[[Plant, int, Reading, DensePath], RelaxedPath]] = {
+    "dense": dense_path,
+    "riccati": riccati_path,
+    "compiled": compiled_path,
+}
+SOLVER_NAMES = {
+    "dense": "closed-form",
+    "riccati": "closed-form-riccati",
+    "compiled": "closed-form-compiled",
+}
+"""Path name -> its name in the solver column."""

@@ -1,0 +1,148 @@
+"""The package's imports, read from the source with `ast`: data flows one way.
+
+Rules: no import circles; no import from a lower layer to a higher one (LAYERS); no
+import of another module's `_private` names; no imports inside functions (they hide
+cycles). Shares no code with the package.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parent.parent / "mpcbench"
+
+LAYERS: list[tuple[str, ...]] = [
+    # leaves: errors, numbers and QP types, provenance, signals, the store, atomic writing
+    (
+        "errors",
+        "tolerance",
+        "formatting",
+        "paper",
+        "provenance",
+        "casadi_call",
+        "qp",
+        "signals",
+        "store",
+        "output",
+        "output.atomic",
+    ),
+    ("model",),
+    # what builds on a model: scenarios, plants, formulations, backends, numeric paths
+    ("scenario", "plants", "formulations", "solvers", "fastpaths", "controllers.base"),
+    ("verdict", "activity", "simulate", "controllers"),
+    ("metrics",),
+    ("controllers.constrained", "controllers.relaxed_paths", "controllers.relaxed"),
+    ("controllers.types",),
+    ("studyfile",),
+    ("run",),
+    ("output.figures", "output.readings_report", "output.report"),
+    ("kinds",),
+    ("cli",),
+]
+"""Bottom to top. A module is in the layer of its longest listed prefix; it may import
+its own layer (no circles, checked apart) and the layers below."""
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def layer(module: str) -> int:
+    name = module.removeprefix("mpcbench").removeprefix(".") or "errors"
+    best: tuple[int, int] | None = None
+    for index, group in enumerate(LAYERS):
+        for prefix in group:
+            matches = name == prefix or name.startswith(prefix + ".")
+            if matches and (best is None or len(prefix) > best[0]):
+                best = (len(prefix), index)
+    assert best is not None, f"{module} is in no layer of LAYERS: place it"
+    return best[1]
+
+
+def resolve(module: str, node: ast.ImportFrom) -> str:
+    if node.level == 0:
+        return node.module or ""
+    base = module.split(".")
+    if MODULES[module].name != "__init__.py":
+        base = base[:-1]
+    base = base[: len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def imports(module: str) -> list[tuple[str, list[str], bool]]:
+    """(imported mpcbench module, names, at module level) of every import in `module`."""
+    tree = ast.parse(MODULES[module].read_text())
+    top = {id(node) for node in tree.body}
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            target = resolve(module, node)
+            if not target.startswith("mpcbench"):
+                continue
+            for alias in node.names:
+                full = f"{target}.{alias.name}"
+                name = full if full in MODULES else target
+                found.append((name, [alias.name], id(node) in top))
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.startswith("mpcbench"):
+                    found.append((alias.name, [], id(node) in top))
+    return found
+
+
+GRAPH = {m: {t for t, _, _ in imports(m) if t in MODULES and t != m} for m in MODULES}
+
+
+def test_every_module_has_a_layer() -> None:
+    for module in MODULES:
+        layer(module)
+
+
+def test_no_import_circles() -> None:
+    state: dict[str, int] = {}
+    path: list[str] = []
+
+    def visit(module: str) -> None:
+        state[module] = 1
+        path.append(module)
+        for target in sorted(GRAPH[module]):
+            if state.get(target) == 1:
+                cycle = path[path.index(target) :] + [target]
+                pytest.fail("import circle: " + " -> ".join(cycle))
+            if target not in state:
+                visit(target)
+        path.pop()
+        state[module] = 2
+
+    for module in sorted(MODULES):
+        if module not in state:
+            visit(module)
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_no_import_from_a_higher_layer(module: str) -> None:
+    for target in GRAPH[module]:
+        assert layer(target) <= layer(module), (
+            f"{module} (layer {layer(module)}) imports {target} (layer {layer(target)})"
+        )
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_no_private_names_and_no_function_local_imports(module: str) -> None:
+    for target, names, at_top in imports(module):
+        assert at_top, f"{module}: imports {target} inside a function"
+        private = [n for n in names if n.startswith("_")]
+        assert not private, f"{module}: imports private {private} from {target}"
+
+
+def test_the_rules_catch_a_planted_back_edge(tmp_path: Path) -> None:
+    """The check itself: model importing the runner would be a back-edge."""
+    assert layer("mpcbench.run") > layer("mpcbench.model")
+    assert layer("mpcbench.kinds.study") > layer("mpcbench.output.report")

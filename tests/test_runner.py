@@ -1,0 +1,332 @@
+"""The one runner: a run store that survives SIGKILL, Ctrl-C that keeps finished runs,
+bad input refused before any run, failing backends recorded, exit codes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mpcbench import solvers
+from mpcbench.cli import main
+from mpcbench.errors import InputError
+from mpcbench.model import MAX_HORIZON
+from mpcbench.qp import Solution
+from mpcbench.run import execute, study_items
+from mpcbench.store import RunStore
+from mpcbench.studyfile import load_study, study_from_dict
+
+BOUNDS = "{t = 0.0, ymin = [-1.0, -0.2], ymax = [4.0, 0.4], umin = [-1.0, -0.1], umax = [2.0, 0.6]}"
+SMALL = f"""
+name = "small"
+plant = "tape_transport"
+[[controllers]]
+type = "relaxed"
+N = 10
+alpha = 3.7
+reading = "bounded"
+[[controllers]]
+type = "unconstrained"
+N = 10
+q = [10.0, 100.0]
+r = [1.0, 1.0]
+[[controllers]]
+type = "alamir"
+N = 10
+q = [10.0, 100.0]
+r = [1.0, 1.0]
+solvers = ["quadprog", "osqp", "daqp", "proxsuite"]
+[timing]
+warmup_steps = 0
+[[scenarios]]
+name = "step"
+duration_s = 1.5
+reference = [{{t = 0.0, w = [0.0, 0.0]}}, {{t = 0.2, w = [1.0, 0.3]}}]
+bounds = [{BOUNDS}]
+[[scenarios]]
+name = "ceiling"
+duration_s = 1.5
+reference = [{{t = 0.0, w = [0.0, 0.0]}}, {{t = 0.2, w = [2.0, 0.35]}}]
+bounds = [{BOUNDS}, {{t = 0.6, ymax = [4.0, 0.3]}}]
+"""
+TIMING_COLUMNS = {"compute_s", "total_s", "compute_pct"}
+
+
+def _non_timing(frame: pd.DataFrame) -> pd.DataFrame:
+    """The columns that do not depend on how fast the machine was."""
+    return frame[[c for c in frame.columns if "_us" not in c and c not in TIMING_COLUMNS]]
+
+
+def _child_env() -> dict[str, str]:
+    return {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+def _restore_sigint() -> None:
+    """A child started from a non-interactive shell may inherit SIGINT ignored."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _run_study(study: Path, results: Path, *extra: str) -> subprocess.Popen[str]:
+    command = [sys.executable, "-m", "mpcbench.cli", str(study), "--results-dir", str(results)]
+    return subprocess.Popen(
+        [*command, *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_child_env(),
+        preexec_fn=_restore_sigint,
+    )
+
+
+def _stored(results: Path, name: str) -> int:
+    return len(list((results / name / "runs").glob("*.pkl")))
+
+
+def _wait_for_runs(results: Path, name: str, count: int, process: subprocess.Popen) -> None:
+    deadline = time.monotonic() + 240
+    while _stored(results, name) < count:
+        assert process.poll() is None, process.communicate()
+        assert time.monotonic() < deadline, "the study did not get that far"
+        time.sleep(0.02)
+
+
+def test_sigkill_at_a_random_run_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None:
+    """kill -9 after a random number of finished runs; the same command again skips the
+    stored runs, redoes the rest, and metrics.csv equals an uninterrupted run's in every
+    non-timing column."""
+    study = tmp_path / "small.toml"
+    study.write_text(SMALL)
+    total = 2 * 6
+    kill_after = int(np.random.default_rng(7).integers(1, total - 1))
+    interrupted = tmp_path / "interrupted"
+    process = _run_study(study, interrupted)
+    _wait_for_runs(interrupted, "small", kill_after, process)
+    process.kill()
+    process.wait()
+    assert not (interrupted / "small" / "metrics.csv").exists()  # no half table
+    kept = _stored(interrupted, "small")
+    assert kill_after <= kept < total
+    resumed = subprocess.run(
+        [sys.executable, "-m", "mpcbench.cli", str(study), "--results-dir", str(interrupted)],
+        capture_output=True,
+        text=True,
+        env=_child_env(),
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"{kept} of {total} runs taken from the store" in resumed.stderr
+    assert resumed.stderr.count(" ... ") == total - kept
+    assert main([str(study), "--results-dir", str(tmp_path / "whole"), "--quiet"]) == 0
+    after = pd.read_csv(interrupted / "small" / "metrics.csv")
+    whole = pd.read_csv(tmp_path / "whole" / "small" / "metrics.csv")
+    pd.testing.assert_frame_equal(_non_timing(after), _non_timing(whole))
+
+
+LONG_SOLVE = f"""
+name = "long_solve"
+plant = "tape_transport"
+[[controllers]]
+type = "unconstrained"
+N = 10
+q = [10.0, 100.0]
+r = [1.0, 1.0]
+[[controllers]]
+type = "alamir"
+N = 10
+q = [10.0, 100.0]
+r = [1.0, 1.0]
+solvers = ["osqp"]
+[controllers.solver_options.osqp]   # no termination check: every solve is max_iter long
+eps_abs = 1e-300
+eps_rel = 0.0
+check_termination = 0
+max_iter = 1500000
+[timing]
+warmup_steps = 0
+[[scenarios]]
+name = "short"
+duration_s = 0.5
+reference = [{{t = 0.0, w = [1.0, 0.1]}}]
+bounds = [{BOUNDS}]
+"""
+
+
+@pytest.mark.skipif(not solvers.is_installed("osqp"), reason="needs OSQP, which catches SIGINT")
+def test_sigint_during_a_long_osqp_solve_keeps_finished_runs_and_exits_130(
+    tmp_path: Path,
+) -> None:
+    """Ctrl-C while OSQP (which installs its own SIGINT handler and returns early) solves:
+    the interrupted answer never becomes a result, the finished run stays stored, a
+    one-line message says how to resume, exit code 130. Then the same command resumes."""
+    study = tmp_path / "long.toml"
+    study.write_text(LONG_SOLVE)
+    process = _run_study(study, tmp_path)
+    _wait_for_runs(tmp_path, "long_solve", 1, process)  # unconstrained done, OSQP solving
+    time.sleep(0.5)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr
+    assert _stored(tmp_path, "long_solve") == 1
+    assert "interrupted: 1 of 2 runs" in stderr and "run the same command again" in stderr
+    assert "Traceback" not in stderr
+    assert not (tmp_path / "long_solve" / "metrics.csv").exists()
+
+
+# -- bad input: one clear error before any run starts -------------------------------------
+
+
+def _study(tmp_path: Path, text: str = SMALL, name: str = "study.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_an_unwritable_results_directory_fails_before_running(tmp_path, capsys) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    assert main([str(_study(tmp_path)), "--results-dir", str(blocker / "results")]) == 2
+    err = capsys.readouterr().err
+    assert "results directory" in err and "not writable" in err and " ... " not in err
+
+
+@pytest.mark.parametrize(
+    ("source", "expected"),
+    [
+        ("def plant(:\n    pass\n", r"bad_plant.py:1: syntax error"),
+        (
+            "import math\n\n\ndef plant():\n    return math.sqrt(-1)\n",
+            r"bad_plant.py:5: ValueError",
+        ),
+    ],
+    ids=["syntax-error", "raises"],
+)
+def test_a_broken_plant_file_names_the_file_and_line(tmp_path, source, expected) -> None:
+    (tmp_path / "bad_plant.py").write_text(source)
+    text = SMALL.replace('plant = "tape_transport"', 'plant = "bad_plant.py"')
+    with pytest.raises(InputError, match=expected):
+        load_study(_study(tmp_path, text))
+
+
+def test_a_change_after_the_end_of_the_run_is_refused(tmp_path: Path) -> None:
+    text = SMALL.replace("{t = 0.2, w = [1.0, 0.3]}", "{t = 2.0, w = [1.0, 0.3]}")
+    with pytest.raises(InputError, match=r"scenario step: reference\[1\]\.t: .*never act"):
+        load_study(_study(tmp_path, text))
+    text = SMALL.replace("{t = 0.6, ymax = [4.0, 0.3]}", "{t = 9.0, ymax = [4.0, 0.3]}")
+    with pytest.raises(InputError, match=r"scenario ceiling: bounds\[1\]\.t: .*never act"):
+        load_study(_study(tmp_path, text))
+
+
+def test_a_horizon_above_the_maximum_is_refused_at_load(tmp_path: Path) -> None:
+    text = SMALL.replace("N = 10\nq", "N = 5000\nq", 1)
+    with pytest.raises(InputError, match=rf"controller unconstrained\.N: .*maximum {MAX_HORIZON}"):
+        load_study(_study(tmp_path, text))
+
+
+def test_a_directory_given_as_the_study_file(tmp_path: Path, capsys) -> None:
+    assert main([str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+
+
+def test_infinite_bounds_say_how_to_write_no_bound(tmp_path: Path) -> None:
+    text = SMALL.replace("ymax = [4.0, 0.4]", "ymax = [inf, 0.4]")
+    with pytest.raises(InputError, match=r"bounds\[0\]\.ymax: contains NaN or inf; .*1e6"):
+        load_study(_study(tmp_path, text))
+
+
+ALAMIR_WEIGHTS = "q = [10.0, 100.0]\nr = [1.0, 1.0]\nsolvers"
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "expected"),
+    [
+        (ALAMIR_WEIGHTS, "q = [1.0]\nr = [1.0, 1.0]\nsolvers", r"controller alamir/quadprog\.q: "),
+        ("alpha = 3.7", "alpha = -1.0", r"controller relaxed\.alpha: expected a positive"),
+        ('reading = "bounded"', 'reading = "nope"', r"controller relaxed: reading"),
+        ("[timing]", 'fallback = "pray"\n[timing]', r"controller alamir/quadprog\.fallback"),
+    ],
+    ids=["q-length", "alpha", "reading", "fallback"],
+)
+def test_messages_name_the_controller(tmp_path: Path, old: str, new: str, expected: str) -> None:
+    assert old in SMALL
+    with pytest.raises(InputError, match=expected):
+        load_study(_study(tmp_path, SMALL.replace(old, new, 1)))
+
+
+def test_loading_builds_nothing(tmp_path: Path) -> None:
+    """A compiled path compiles at its run, not when the study is loaded: the load of a
+    study whose relaxed path is "compiled" takes no compiler (CC points nowhere)."""
+    text = SMALL.replace('reading = "bounded"', 'reading = "bounded"\npath = "compiled"')
+    env_before = os.environ.get("CC")
+    os.environ["CC"] = "/nonexistent/cc"
+    try:
+        study = load_study(_study(tmp_path, text))
+    finally:
+        if env_before is None:
+            del os.environ["CC"]
+        else:
+            os.environ["CC"] = env_before
+    assert any(s.settings.get("path") == "compiled" for s in study.controllers)
+
+
+# -- failing backends: recorded, the study completes --------------------------------------
+
+
+class FailingOn:
+    """A real backend whose answers are replaced on chosen steps: `found=False` (the
+    controller's fallback applies) or an exception (the run is recorded as an error)."""
+
+    def __init__(self, backend: solvers.Backend, fail: set[int], raise_on: set[int]) -> None:
+        self._backend, self._fail, self._raise, self._k = backend, fail, raise_on, -1
+        self.name, self.warm_start = backend.name, backend.warm_start
+
+    def setup(self, shape, first) -> None:  # type: ignore[no-untyped-def]
+        self._backend.setup(shape, first)
+
+    def solve(self, step) -> Solution:  # type: ignore[no-untyped-def]
+        self._k += 1
+        solution = self._backend.solve(step)
+        if self._k in self._raise:
+            raise RuntimeError(f"injected crash at solve {self._k}")
+        if self._k in self._fail:
+            return Solution(False, np.full_like(solution.x, np.nan), status="injected failure")
+        return solution
+
+    def settings(self) -> dict[str, object]:
+        return self._backend.settings()
+
+
+def test_injected_solver_failures_are_recorded_and_the_study_completes(
+    tmp_path: Path, monkeypatch
+) -> None:
+    real = solvers.make_backend
+
+    def make_backend(name, warm_start=True, options=None):  # type: ignore[no-untyped-def]
+        backend = real(name, warm_start, options)
+        if name == "osqp":
+            return FailingOn(backend, fail={3, 4}, raise_on=set())
+        if name == "daqp":
+            return FailingOn(backend, fail=set(), raise_on={6})
+        return backend
+
+    monkeypatch.setattr(solvers, "make_backend", make_backend)
+    study = study_from_dict(tomllib.loads(SMALL))
+    executed = execute(study_items(study), RunStore(tmp_path / "runs"), log=False)
+    assert len(executed.results) == 12 and not executed.interrupted
+    by_solver = {}
+    for result in executed.results:
+        by_solver.setdefault(result.row["solver"], []).append(result)
+    for result in by_solver["osqp"]:
+        statuses = result.trajectory.status
+        assert [k for k, s in enumerate(statuses) if s != "ok"] == [3, 4]  # the fallback steps
+        assert result.row["status"] in ("ok", "violated")
+    for result in by_solver["daqp"]:
+        assert result.row["status"] == "error" and "injected crash at solve 6" in result.error
+    assert [r.row["status"] for r in executed.failed] == ["error", "error"]
+    assert all(r.row["status"] != "error" for r in by_solver["quadprog"])
