@@ -36,6 +36,18 @@ class Loaded:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    try:
+        return _main(args)
+    except KeyboardInterrupt:  # outside a run: loading, or writing the tables
+        print(
+            "run-study: interrupted; finished runs are kept in the run store, run the same "
+            "command again to resume",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
+
+
+def _main(args: argparse.Namespace) -> int:
     if args.list_readings:
         for name, (_, description) in READINGS.items():
             marker = " (default)" if name == DEFAULT_READING else ""

@@ -38,3 +38,25 @@ def test_every_metrics_column_is_documented(tmp_path: Path) -> None:
     out = write_results(study, run_study(study, log=False), tmp_path / "cols")
     columns = set(pd.read_csv(out / "metrics.csv").columns)
     assert columns - _documented() == set()
+
+
+ROOT = DOCS.parent
+
+
+def test_readme_names_every_registered_backend_plant_and_kind() -> None:
+    from mpcbench.kinds import KINDS
+    from mpcbench.plants import BUNDLED
+    from mpcbench.solvers import REGISTRY
+
+    readme = (ROOT / "README.md").read_text()
+    missing = [n for n in [*REGISTRY, *BUNDLED, *KINDS] if f"`{n}" not in readme]
+    assert missing == []
+
+
+def test_docs_links_resolve_and_nothing_points_outside_the_repository() -> None:
+    texts = {p: p.read_text() for p in [ROOT / "README.md", *sorted(DOCS.glob("*.md"))]}
+    for path, text in texts.items():
+        for target in re.findall(r"\]\(([^)#]+)\)", text):
+            if not target.startswith("http"):
+                assert (path.parent / target).exists(), (path.name, target)
+        assert not re.search(r"DESIGN\.md|PAPER\.md|shared/|\bissue \d|#\d{1,3}\b", text), path

@@ -281,26 +281,13 @@ def test_relaxed_weights_are_what_the_reading_guarantees(case) -> None:
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="guarded q overflows to inf: the guard floors the distances at guard_eps, not "
-    "the exponent of eq. 20, so sigma = alpha + |y^ - w| / guard_eps > ln DBL_MAX ~ 709.8 "
-    "gives q = inf once y^ is within guard_eps of a bound (or outside) and |y^ - w| > "
-    "~0.71 (guard_eps = 1e-3); undocumented; the law-failed fallback then holds the input",
-)
-def test_guarded_weights_are_finite_everywhere() -> None:
-    """The property one would hope for: a guarded reading's q and r are finite for any
-    finite data, inside, on or outside the bounds. It fails on hypothesis' minimal
-    counterexample (shrunk on the 'bounded' reading; asked here of every guarded one):
-    nr = nu = 1, bounds [-1, 1] on y and u, y = y_prev = -1 (on ymin), w = 0, inputs at
-    rest at 0, alpha = 1: sigma = 1 + 1 / 1e-3 = 1001 and q = e^1001 * 1 = inf.
-
-    Why: the guarded readings exist so that the weights stay usable where the literal
-    ones divide by zero; where they still give inf the law's fallback holds the input,
-    so a run starting at rest on an output bound with its reference more than ~0.71
-    away may never move (test_no_metric_of_a_complete_run_is_nan meets such runs: every
-    step 'law-failed').
-    """
+def test_guarded_weights_overflow_only_through_the_exponent() -> None:
+    """The guard floors the distances at guard_eps, not the exponent of eq. 20: a guarded
+    q is +inf exactly when sigma = alpha + |y^ - w| / guard_eps passes ln(DBL_MAX) ~ 709.8
+    (docs/readings.md), and the law-failed fallback then holds the input. Hypothesis'
+    minimal case: nr = nu = 1, bounds [-1, 1], y = y_prev = -1 (on ymin), inputs at rest
+    at 0, alpha = 1. With w = 0, sigma = 1 + 1 / 1e-3 = 1001: q = inf. With w = -0.3,
+    sigma = 1 + 0.7 / 1e-3 = 701: q = e^701 c, finite."""
     data = {
         "y": np.array([-1.0]),
         "y_prev": np.array([-1.0]),
@@ -316,6 +303,8 @@ def test_guarded_weights_are_finite_everywhere() -> None:
     }
     for name in sorted(GUARDED):
         q, r = _evaluate(name, 1, 1, data)
+        assert np.all(np.isposinf(q)) and np.all(np.isfinite(r)), (name, q, r)
+        q, r = _evaluate(name, 1, 1, {**data, "w": np.array([-0.3])})
         assert np.all(np.isfinite(q)) and np.all(np.isfinite(r)), (name, q, r)
 
 

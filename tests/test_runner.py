@@ -259,20 +259,17 @@ def test_messages_name_the_controller(tmp_path: Path, old: str, new: str, expect
         load_study(_study(tmp_path, SMALL.replace(old, new, 1)))
 
 
-def test_loading_builds_nothing(tmp_path: Path) -> None:
-    """A compiled path compiles at its run, not when the study is loaded: the load of a
-    study whose relaxed path is "compiled" takes no compiler (CC points nowhere)."""
+def test_loading_builds_nothing(tmp_path: Path, monkeypatch) -> None:
+    """A compiled path compiles at its run, not when the study is loaded: loading leaves
+    the compiled-code cache empty, building the controller fills it."""
+    monkeypatch.setenv("MPCBENCH_CACHE", str(tmp_path / "cache"))
     text = SMALL.replace('reading = "bounded"', 'reading = "bounded"\npath = "compiled"')
-    env_before = os.environ.get("CC")
-    os.environ["CC"] = "/nonexistent/cc"
-    try:
-        study = load_study(_study(tmp_path, text))
-    finally:
-        if env_before is None:
-            del os.environ["CC"]
-        else:
-            os.environ["CC"] = env_before
-    assert any(s.settings.get("path") == "compiled" for s in study.controllers)
+    study = load_study(_study(tmp_path, text))
+    assert not (tmp_path / "cache").exists()
+    relaxed = next(s for s in study.controllers if s.type == "relaxed")
+    controller = relaxed.build(study.plant)
+    if controller.solver == "closed-form-compiled":  # a C compiler is present
+        assert list((tmp_path / "cache").rglob("*.so"))
 
 
 # -- failing backends: recorded, the study completes --------------------------------------

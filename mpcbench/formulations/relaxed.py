@@ -98,8 +98,6 @@ READINGS: dict[str, tuple[Reading, str]] = {
         "bounded, each output using the input nearest its bound (the rule for nr != nu)",
     ),
 }
-DEFAULT_STUDY_READING = "bounded"
-
 
 def reading_from_spec(spec: str | dict[str, object]) -> Reading:
     """A named reading, or a table `{base = "name", field = value, ...}` overriding one."""

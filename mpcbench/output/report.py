@@ -377,6 +377,8 @@ def manifest(study: Study, results: list[RunResult]) -> dict[str, object]:
                 "floor_us_median": r.row.get("floor_us_median"),
                 "error": r.error or None,
                 "message": r.trajectory.message if r.trajectory else None,
+                "recorded_utc": r.recorded_utc,
+                "from_run_store": r.from_store,
             }
             for r in results
         ],
