@@ -64,10 +64,11 @@ def _main(args: argparse.Namespace) -> int:
     except InputError as exc:
         print(f"run-study: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    failed = False
-    for (item, items), store in zip(plans, stores, strict=True):
+    for item in loaded:
         for warning in item.kind.warnings(item.spec):
             print(f"run-study: warning: {warning}", file=sys.stderr)
+    failed = False
+    for (item, items), store in zip(plans, stores, strict=True):
         executed = execute(items, store, log=not args.quiet, rerun=args.rerun)
         if executed.interrupted:
             done = len(executed.results)

@@ -211,7 +211,7 @@ def run_one(item: RunItem) -> RunResult:
             "scenario": scenario.name,
             "controller": spec.name,
             "controller_type": spec.type,
-            "solver": spec.solver or "closed-form",
+            "solver": spec.solver_name,
             "status": "error",
             "steps": 0,
             "steps_requested": scenario.steps,
@@ -243,7 +243,9 @@ def _with_type(row: dict[str, object], controller_type: str) -> dict[str, object
 
 @dataclass(frozen=True)
 class RunOptions:
-    """What `run-study` overrides for every kind: `--repeat`, `--warmup`."""
+    """`run-study --repeat/--warmup`: override the timing of every kind that times its
+    runs (study, suite, scaling); robustness reads statuses and tracking only and runs
+    each loop once without warm-up."""
 
     repeat: int | None = None
     warmup: int | None = None

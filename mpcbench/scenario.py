@@ -179,4 +179,3 @@ def _acting_step(t: object, Ts: float, steps: int, duration_s: float, field_name
             "so the change would never act"
         )
     return k
-

@@ -186,7 +186,7 @@ def suite_from_dict(data: dict[str, Any], source: Path, sha256: str) -> Suite:
     unknown = set(data) - {"name", "description", "suite", "timing", "relaxed_paths"}
     if unknown:
         raise InputError(f"suite: unknown fields {sorted(unknown)}")
-    files = data["suite"]
+    files = data.get("suite")
     if not isinstance(files, list) or not files or not all(isinstance(f, str) for f in files):
         raise InputError("suite.suite: expected a non-empty list of study file paths")
     timing = timing_from_dict(data.get("timing", {}), "suite.timing")
@@ -195,7 +195,7 @@ def suite_from_dict(data: dict[str, Any], source: Path, sha256: str) -> Suite:
         studies = tuple(_with_paths(s, data["relaxed_paths"]) for s in studies)
     _unique([s.name for s in studies], "suite.suite (study names)")
     return Suite(
-        name=_check_name(_required(data, "name", "suite"), "suite.name"),
+        name=check_name(_required(data, "name", "suite"), "suite.name"),
         description=str(data.get("description", "")),
         studies=studies,
         timing=timing,
@@ -212,7 +212,7 @@ def study_from_dict(data: dict[str, Any], source: Path | None = None, sha256: st
         raise InputError(
             f"study: unknown fields {sorted(unknown)}; expected some of {sorted(known)}"
         )
-    name = _check_name(_required(data, "name", "study"), "study.name")
+    name = check_name(_required(data, "name", "study"), "study.name")
     base_dir = source.parent if source else Path.cwd()
     plant = _plant(_required(data, "plant", "study"), base_dir)
     paper = data.get("paper")
@@ -262,7 +262,7 @@ def _scenario_tables(data: dict[str, Any], base_dir: Path) -> list[dict[str, Any
     path = base_dir / str(data["scenarios_from"])
     if not path.is_file():
         raise InputError(f"study.scenarios_from: {path} does not exist")
-    return _table_list(tomllib.loads(path.read_text()), "scenarios", f"{path.name}")
+    return _table_list(read_file(path)[0], "scenarios", f"{path.name}")
 
 
 def _as_input_error(where: str, function: Any, *args: Any) -> Any:
@@ -276,7 +276,7 @@ def _as_input_error(where: str, function: Any, *args: Any) -> Any:
         raise InputError(f"{where}: a value has the wrong type or form ({exc})") from exc
 
 
-def _check_name(name: object, field_name: str) -> str:
+def check_name(name: object, field_name: str) -> str:
     """Names become parts of file names: letters, digits and . + - _ only, no '__'."""
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or "__" in name:
         raise InputError(
@@ -297,7 +297,7 @@ def _plant(spec: Any, base_dir: Path) -> Plant:
 
 
 def _inline_plant(spec: dict[str, Any]) -> Plant:
-    name = _check_name(spec.get("name", "user_plant"), "study.plant.name")
+    name = check_name(spec.get("name", "user_plant"), "study.plant.name")
     if "Ts" not in spec:
         raise InputError("study.plant.Ts: missing sampling time in seconds")
     Ts = float(spec["Ts"])
@@ -330,7 +330,7 @@ def _controllers(spec: dict[str, Any], index: int) -> tuple[list[ControllerSpec]
     if unknown:
         raise InputError(f"{where}: unknown fields {sorted(unknown)} for type {kind!r}")
     settings = {k: v for k, v in spec.items() if k not in ("type", "name")}
-    name = _check_name(spec.get("name", kind), f"{where}.name")
+    name = check_name(spec.get("name", kind), f"{where}.name")
     where = f"controller {name}"
     if kind == "relaxed":
         return _relaxed_specs(name, settings, where), []
@@ -350,10 +350,15 @@ def _controllers(spec: dict[str, Any], index: int) -> tuple[list[ControllerSpec]
 def _with_paths(study: Study, paths: Any) -> Study:
     """The study with each relaxed controller run on every path of `paths`."""
     controllers: list[ControllerSpec] = []
+    expanded_names: set[tuple[str, str]] = set()
     for spec in study.controllers:
         if spec.type != "relaxed":
             controllers.append(spec)
             continue
+        key = (spec.name, repr(spec.settings.get("reading")))
+        if key in expanded_names:  # already expanded from another of its paths
+            continue
+        expanded_names.add(key)
         specs = _relaxed_specs(spec.name, {**spec.settings, "path": paths}, "suite.relaxed_paths")
         for expanded in specs:
             expanded.check(study.plant)
@@ -374,7 +379,7 @@ def _relaxed_specs(name: str, settings: dict[str, Any], where: str) -> list[Cont
             spec
             for reading in names
             for spec in _relaxed_specs(
-                _check_name(reading, f"{where}.reading"), {**settings, "reading": reading}, where
+                check_name(reading, f"{where}.reading"), {**settings, "reading": reading}, where
             )
         ]
     paths = settings.get("path", "dense")
@@ -429,7 +434,7 @@ def _scenario(spec: dict[str, Any], index: int, plant: Plant) -> Scenario:
         )
     for key in ("name", "duration_s", "reference", "bounds"):
         _required(spec, key, where)
-    _check_name(spec["name"], f"{where}.name")
+    check_name(spec["name"], f"{where}.name")
     for key in ("reference", "bounds"):
         _table_list(spec, key, where)
     reference = [

@@ -25,12 +25,14 @@ counts are small, and builds are cached per (plant, N, ...) across examples.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from functools import cache
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
+from test_formulation import make_plant
 
 from mpcbench import tolerance
 from mpcbench.controllers.constrained import ConstrainedMPC
@@ -80,20 +82,8 @@ def plants(draw: st.DrawFn, max_n: int = 4) -> Plant:
 
 
 def _plant(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> Plant:
-    n, nu, nr = A.shape[0], B.shape[1], C.shape[0]
-    return Plant(
-        name="random",
-        A=A,
-        B=B,
-        C=C,
-        Ts=0.1,
-        state_names=tuple(f"x{i}" for i in range(n)),
-        state_units=("-",) * n,
-        input_names=tuple(f"u{i}" for i in range(nu)),
-        input_units=("-",) * nu,
-        output_names=tuple(f"y{i}" for i in range(nr)),
-        output_units=("-",) * nr,
-    )
+    """test_formulation's random plant, sampled at 0.1 s."""
+    return replace(make_plant(A, B, C), Ts=0.1)
 
 
 def _steady_state(plant: Plant, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

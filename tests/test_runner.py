@@ -4,6 +4,7 @@ bad input refused before any run, failing backends recorded, exit codes."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -327,3 +328,76 @@ def test_injected_solver_failures_are_recorded_and_the_study_completes(
         assert result.row["status"] == "error" and "injected crash at solve 6" in result.error
     assert [r.row["status"] for r in executed.failed] == ["error", "error"]
     assert all(r.row["status"] != "error" for r in by_solver["quadprog"])
+
+
+STUDIES = Path(__file__).resolve().parent.parent / "studies"
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("[sweeps.alpha]\nfactor = [2.0]\n", r"sweeps\.alpha: expected keys among \['factors'\]"),
+        ("[sweeps.N]\nvalues = [500]\n", r"controller relaxed\.N: .*maximum"),
+        ("[sweeps.noise]\nstd = [-0.1]\n", r"sweeps\.noise\.std: expected non-negative"),
+    ],
+    ids=["misspelt-key", "horizon-too-long", "negative-noise"],
+)
+def test_robustness_sweeps_are_checked_before_running(tmp_path, capsys, text, expected) -> None:
+    path = tmp_path / "robust.toml"
+    path.write_text(
+        f'name = "r"\nkind = "robustness"\nstudy = "{STUDIES / "paper_tape.toml"}"\n'
+        f'constrained = [{{name = "alamir", solver = "quadprog"}}]\n{text}'
+    )
+    assert main([str(path), "--results-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert re.search(expected, err), err
+    assert " ... " not in err
+
+
+CONTROLLER = '[[controllers]]\ntype = "unconstrained"\nN = 5\nq = [1, 1]\nr = [1, 1]\n'
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ('name = "s"\nkind = "suite"\n', r"suite\.suite: expected a non-empty list"),
+        (
+            'name = "s"\nplant = "tape_transport"\nscenarios_from = "bad.toml"\n' + CONTROLLER,
+            "not valid TOML",
+        ),
+    ],
+    ids=["suite-without-list", "scenarios-from-invalid"],
+)
+def test_malformed_files_are_input_errors(tmp_path: Path, capsys, text, expected) -> None:
+    (tmp_path / "bad.toml").write_text("this is = = not toml")
+    path = tmp_path / "file.toml"
+    path.write_text(text)
+    assert main([str(path), "--results-dir", str(tmp_path)]) == 2
+    assert re.search(expected, capsys.readouterr().err)
+
+
+ONE_INPUT = """
+name = "one_input"
+plant = {A = [[0.5, 0.0], [0.0, 0.5]], B = [[1.0], [0.5]], C = [[1.0, 0.0], [0.0, 1.0]], Ts = 0.1}
+[[controllers]]
+type = "relaxed"
+N = 5
+alpha = 3.0
+reading = {base = "bounded", c_rule = "paired"}
+[[scenarios]]
+name = "hold"
+duration_s = 1.0
+reference = [{t = 0.0, w = [0.0, 0.0]}]
+bounds = [{t = 0.0, ymin = [-1.0, -1.0], ymax = [1.0, 1.0], umin = [-1.0], umax = [1.0]}]
+"""
+
+
+def test_settings_the_plant_cannot_take_are_refused_at_load(tmp_path: Path) -> None:
+    """A paired reading on a plant with more outputs than inputs, and a flag given as a
+    string, fail at load, naming the controller."""
+    with pytest.raises(InputError, match=r"controller relaxed: reading\.c_rule: 'paired'"):
+        load_study(_study(tmp_path, ONE_INPUT))
+    weights = "q = [10.0, 100.0]\nr = [1.0, 1.0]\n[[controllers]]"
+    flag = SMALL.replace(weights, weights.replace("[[", 'preview = "no"\n[['), 1)
+    with pytest.raises(InputError, match=r"controller unconstrained\.preview: expected true"):
+        load_study(_study(tmp_path, flag))

@@ -27,11 +27,12 @@ from mpcbench.controllers.base import Controller, check_law_failure_policy
 from mpcbench.controllers.constrained import ConstrainedMPC, check_policies
 from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
 from mpcbench.controllers.relaxed_paths import PATHS as RELAXED_PATHS
+from mpcbench.controllers.relaxed_paths import SOLVER_NAMES
 from mpcbench.errors import InputError
 from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
 from mpcbench.formulations.alamir_sparse import alamir_sparse
 from mpcbench.formulations.qp import QPFormulation
-from mpcbench.formulations.relaxed import reading_from_spec
+from mpcbench.formulations.relaxed import reading_from_spec, weights_function
 from mpcbench.formulations.wang import WangSettings, wang_delta_u
 from mpcbench.model import Plant, check_horizon, diagonal_weights
 
@@ -54,6 +55,15 @@ class ControllerSpec:
     @property
     def label(self) -> str:
         return f"{self.name}/{self.solver}" if self.solver else self.name
+
+    @property
+    def solver_name(self) -> str:
+        """What the solver column says: the backend, or the closed form's numeric path."""
+        if self.solver:
+            return self.solver
+        if self.type == "relaxed":
+            return SOLVER_NAMES.get(self.settings.get("path", "dense"), "closed-form")
+        return "closed-form"
 
     def check(self, plant: Plant) -> None:
         """Every setting valid for `plant`, or an InputError naming this controller."""
@@ -131,7 +141,7 @@ def _check_relaxed(spec: ControllerSpec, plant: Plant) -> None:
         raise InputError(f"controller.alpha: expected a positive number, got {alpha!r}")
     if not np.isfinite(alpha):
         raise InputError(f"controller.alpha: expected a finite number, got {alpha!r}")
-    reading_from_spec(setting(spec, "reading"))
+    weights_function(plant.nr, plant.nu, reading_from_spec(setting(spec, "reading")))
     path = setting(spec, "path")
     if path not in RELAXED_PATHS:
         raise InputError(f"controller.path: expected one of {list(RELAXED_PATHS)}, got {path!r}")
@@ -149,8 +159,17 @@ def _build_relaxed(spec: ControllerSpec, plant: Plant) -> Controller:
     )
 
 
+def flag(spec: ControllerSpec, key: str) -> bool:
+    """A true/false setting; anything else (such as the string "no") is an InputError."""
+    value = setting(spec, key)
+    if not isinstance(value, bool):
+        raise InputError(f"controller.{key}: expected true or false, got {value!r}")
+    return value
+
+
 def _check_unconstrained(spec: ControllerSpec, plant: Plant) -> None:
     horizon(spec)
+    flag(spec, "preview")
     diagonal_weights(plant, setting(spec, "q"), setting(spec, "r"))
 
 
@@ -160,7 +179,7 @@ def _build_unconstrained(spec: ControllerSpec, plant: Plant) -> Controller:
         horizon(spec),
         setting(spec, "q"),
         setting(spec, "r"),
-        preview=bool(setting(spec, "preview")),
+        preview=flag(spec, "preview"),
     )
 
 
@@ -173,6 +192,7 @@ CONSTRAINED_FIELDS = frozenset(
 )
 CONSTRAINED_DEFAULTS: dict[str, Any] = {
     "preview": False,
+    "soft_outputs": False,
     "solvers": "installed",
     "warm_start": True,
     "fallback": "shifted-plan",
@@ -199,6 +219,8 @@ def _backend(spec: ControllerSpec) -> solvers.Backend:
 
 
 def _check_constrained(spec: ControllerSpec, plant: Plant) -> None:
+    flag(spec, "preview")
+    flag(spec, "soft_outputs")
     _formulation_settings(spec, plant)
     check_policies(setting(spec, "fallback"), setting(spec, "on_inaccurate"))
     _backend(spec)
@@ -215,7 +237,7 @@ def _build_constrained(spec: ControllerSpec, plant: Plant) -> Controller:
         plant,
         formulation(spec, plant),
         _backend(spec),
-        preview=bool(setting(spec, "preview")),
+        preview=flag(spec, "preview"),
         fallback=setting(spec, "fallback"),
         on_inaccurate=setting(spec, "on_inaccurate"),
     )

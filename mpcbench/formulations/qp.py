@@ -204,9 +204,7 @@ def export_qp(
         list(PARAMETERS),
         ["f", "lower", "upper", "lb", "ub"],
     )
-    shape = QPShape(
-        H=_constant(H), A=_constant(A).reshape(g.numel(), z.numel()), stages=stages
-    )
+    shape = QPShape(H=_constant(H), A=_constant(A).reshape(g.numel(), z.numel()), stages=stages)
     return shape, function
 
 

@@ -99,6 +99,7 @@ READINGS: dict[str, tuple[Reading, str]] = {
     ),
 }
 
+
 def reading_from_spec(spec: str | dict[str, object]) -> Reading:
     """A named reading, or a table `{base = "name", field = value, ...}` overriding one."""
     if isinstance(spec, str):

@@ -41,11 +41,18 @@ from mpcbench.output.atomic import write_atomically
 from mpcbench.provenance import environment
 from mpcbench.run import RunItem, RunOptions, RunResult
 from mpcbench.scenario import Scenario
-from mpcbench.studyfile import Study, Timing, load_study
+from mpcbench.studyfile import Study, Timing, check_name, load_study
 from mpcbench.tolerance import VIOLATION_RTOL
 
 FIELDS = {"name", "kind", "description", "study", "relaxed", "constrained", "sweeps"}
-SWEEPS = {"alpha", "N", "noise", "mismatch", "same_instant"}
+SWEEPS: dict[str, dict[str, str]] = {
+    "alpha": {"factors": "positive numbers"},
+    "N": {"values": "positive integer horizons"},
+    "noise": {"std": "non-negative numbers", "seeds": "a positive integer"},
+    "mismatch": {"size": "a number in [0, 1)", "draws": "a non-negative integer"},
+    "same_instant": {"enabled": "true or false"},
+}
+"""Each sweep's keys and what they take."""
 
 
 @dataclass(frozen=True)
@@ -65,10 +72,10 @@ def load(path: Path, data: dict[str, Any], sha256: str) -> Robustness:
     unknown = set(data) - FIELDS
     if unknown:
         raise InputError(f"robustness: unknown fields {sorted(unknown)}")
-    study = load_study(path.parent / str(data.get("study", "")))
-    sweeps = data.get("sweeps", {})
-    if not isinstance(sweeps, dict) or set(sweeps) - SWEEPS:
-        raise InputError(f"robustness.sweeps: expected tables among {sorted(SWEEPS)}")
+    if "study" not in data:
+        raise InputError("robustness.study: missing (the study file whose scenario is audited)")
+    study = load_study(path.parent / str(data["study"]))
+    sweeps = _checked_sweeps(data.get("sweeps", {}))
 
     def pick(name: str, solver: str | None) -> ControllerSpec:
         for spec in study.controllers:
@@ -81,16 +88,55 @@ def load(path: Path, data: dict[str, Any], sha256: str) -> Robustness:
         isinstance(c, dict) and {"name", "solver"} <= set(c) for c in constrained
     ):
         raise InputError("robustness.constrained: expected a list of {name, solver} tables")
+    relaxed = pick(str(data.get("relaxed", "relaxed")), None)
+    if relaxed.type != "relaxed":
+        raise InputError(f"robustness.relaxed: {relaxed.name} is a {relaxed.type} controller")
     return Robustness(
-        name=str(data.get("name", "robustness")),
+        name=check_name(data.get("name", "robustness"), "robustness.name"),
         description=str(data.get("description", "")),
         study=study,
-        relaxed=pick(str(data.get("relaxed", "relaxed")), None),
+        relaxed=relaxed,
         constrained=tuple(pick(c["name"], c["solver"]) for c in constrained),
         sweeps=sweeps,
         source=path,
         sha256=sha256,
     )
+
+
+def _checked_sweeps(sweeps: object) -> dict[str, dict[str, Any]]:
+    """The sweep tables with known keys and values of the right kind, or an InputError."""
+    if not isinstance(sweeps, dict) or set(sweeps) - set(SWEEPS):
+        raise InputError(f"robustness.sweeps: expected tables among {sorted(SWEEPS)}")
+    for sweep, table in sweeps.items():
+        where = f"robustness.sweeps.{sweep}"
+        if not isinstance(table, dict) or set(table) - set(SWEEPS[sweep]):
+            raise InputError(f"{where}: expected keys among {sorted(SWEEPS[sweep])}")
+        for key, value in table.items():
+            if not _valid(sweep, key, value):
+                raise InputError(f"{where}.{key}: expected {SWEEPS[sweep][key]}, got {value!r}")
+    return sweeps
+
+
+def _valid(sweep: str, key: str, value: object) -> bool:
+    def number(v: object) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+    def integer(v: object) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    if (sweep, key) == ("same_instant", "enabled"):
+        return isinstance(value, bool)
+    if key in ("factors", "values", "std"):
+        if not isinstance(value, list) or not value:
+            return False
+        if key == "values":
+            return all(integer(v) and v >= 1 for v in value)
+        return all(number(v) and (v > 0 if key == "factors" else v >= 0) for v in value)
+    if key == "seeds":
+        return integer(value) and value >= 1
+    if key == "draws":
+        return integer(value) and value >= 0
+    return number(value) and 0 <= value < 1  # mismatch size
 
 
 def mismatched_plant(plant: Plant, size: float, seed: int) -> Plant:
@@ -210,6 +256,7 @@ def items(spec: Robustness, options: RunOptions) -> list[RunItem]:
         specs = [spec.relaxed] + ([] if variant.get("only_relaxed") else list(spec.constrained))
         tags = tuple((k, variant[k]) for k in ("sweep", "level", "seed"))
         for controller_spec in specs:
+            _variant_spec(controller_spec, variant).check(plant)  # N or alpha out of range
             out.append(
                 RunItem(
                     spec.name,

@@ -19,12 +19,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from mpcbench.controllers.relaxed_paths import SOLVER_NAMES
 from mpcbench.errors import InputError
 from mpcbench.formatting import fmt, strict_json
 from mpcbench.output.atomic import write_atomically
 from mpcbench.provenance import environment
 from mpcbench.run import RunItem, RunOptions, RunResult, study_items
-from mpcbench.studyfile import Study, study_from_dict, timing_from_dict
+from mpcbench.studyfile import Study, check_name, study_from_dict, timing_from_dict
 
 FIELDS = {"name", "kind", "description", "seed", "n", "nu", "N", "steps", "relaxed_paths"}
 FIELDS |= {"solvers", "sparse_solvers", "timing", "compiled_max"}
@@ -64,20 +65,32 @@ def load(path: Path, data: dict[str, Any], sha256: str) -> Scaling:
             raise InputError(f"scaling.{key}: expected a non-empty list of positive integers")
         return tuple(value)
 
+    def names(key: str, default: list[str]) -> tuple[str, ...]:
+        value = data.get(key, default)
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise InputError(f"scaling.{key}: expected a list of names, got {value!r}")
+        return tuple(value)
+
+    paths = names("relaxed_paths", ["dense"])
+    if not paths or set(paths) - set(SOLVER_NAMES):
+        raise InputError(f"scaling.relaxed_paths: expected some of {list(SOLVER_NAMES)}")
+    compiled_max = data.get("compiled_max", {})
+    if not isinstance(compiled_max, dict) or set(compiled_max) - {"n", "N"}:
+        raise InputError("scaling.compiled_max: expected a table with n and/or N")
     timing = data.get("timing", {})
     timing_from_dict(timing, "scaling.timing")
     return Scaling(
-        name=str(data.get("name", "scaling")),
+        name=check_name(data.get("name", "scaling"), "scaling.name"),
         description=str(data.get("description", "")),
         seed=int(data.get("seed", 0)),
         n=ints("n"),
         nu=ints("nu"),
         N=ints("N"),
         steps=int(data.get("steps", 20)),
-        relaxed_paths=tuple(data.get("relaxed_paths", ["dense"])),
-        solvers=tuple(data.get("solvers", [])),
-        sparse_solvers=tuple(data.get("sparse_solvers", [])),
-        compiled_max=dict(data.get("compiled_max", {"n": 8, "N": 160})),
+        relaxed_paths=paths,
+        solvers=names("solvers", []),
+        sparse_solvers=names("sparse_solvers", []),
+        compiled_max={"n": 8, "N": 160, **compiled_max},
         timing=dict(timing),
         source=Path(path),
         sha256=sha256,

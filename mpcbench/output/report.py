@@ -393,8 +393,6 @@ def _floor(results: list[RunResult]) -> dict[str, float]:
     return {"min": min(values), "max": max(values), "calls_per_run": 2000}
 
 
-
-
 CONSOLE_COLUMNS = (
     "plant",
     "scenario",

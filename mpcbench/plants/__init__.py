@@ -85,5 +85,8 @@ def load_plant_file(path: Path) -> Plant:
 
 def _line_in(path: Path, exc: BaseException) -> int | str:
     """The line of `path` where `exc` was raised (the innermost frame in that file)."""
-    frames = [f for f in traceback.extract_tb(exc.__traceback__) if Path(f.filename) == path]
+    target = path.resolve()
+    frames = [
+        f for f in traceback.extract_tb(exc.__traceback__) if Path(f.filename).resolve() == target
+    ]
     return frames[-1].lineno if frames and frames[-1].lineno else "?"
