@@ -3,6 +3,7 @@ every manifest and for the run keys of the store."""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import platform
 import subprocess
@@ -36,6 +37,7 @@ def environment() -> dict[str, object]:
     """Where and with what the numbers were made: commit, CPU, BLAS, package versions."""
     return {
         "git_commit": git_commit(),
+        "code_sha256": code_hash(),
         "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "command": sys.argv,
         "python": sys.version.split()[0],
@@ -95,3 +97,13 @@ def _cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+def code_hash() -> str:
+    """SHA-256 of every Python source file of the package: changes with any edit,
+    committed or not, and needs no git checkout."""
+    root = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()

@@ -24,7 +24,7 @@ import numpy as np
 from mpcbench.controllers.types import ControllerSpec
 from mpcbench.metrics import avoidable_violation_steps, repeat_timing, run_metrics
 from mpcbench.model import Plant
-from mpcbench.provenance import git_commit, package_versions
+from mpcbench.provenance import code_hash, package_versions
 from mpcbench.scenario import Scenario
 from mpcbench.signals import sigint_held
 from mpcbench.simulate import Trajectory, simulate, timing_floor_ns
@@ -129,7 +129,7 @@ def run_study(study: Study, log: bool = True, timing: Timing | None = None) -> l
 
 def environment_key() -> dict[str, object]:
     """What of the environment decides a result: package versions and the code."""
-    return {"packages": package_versions(), "commit": git_commit()}
+    return {"packages": package_versions(), "code": code_hash()}
 
 
 def execute(
@@ -222,7 +222,14 @@ def run_one(item: RunItem) -> RunResult:
 
 
 def _plant_parts(plant: Plant) -> dict[str, object]:
-    return {"name": plant.name, "A": plant.A, "B": plant.B, "C": plant.C, "Ts": plant.Ts}
+    labels = ("state", "input", "output")
+    return {
+        "name": plant.name,
+        **{key: getattr(plant, key) for key in ("A", "B", "C", "Ts")},
+        **{
+            f"{k}_{w}": list(getattr(plant, f"{k}_{w}")) for k in labels for w in ("names", "units")
+        },
+    }
 
 
 def _input_difference(first: Trajectory, other: Trajectory) -> float:

@@ -6,8 +6,8 @@ stopped.
 
 The key (`run_key`) hashes the plant matrices (nominal and simulated), the scenario's
 arrays, the controller's type, name, settings and backend, the timing protocol, the
-noise, the package versions and the code's git commit; change any of them and the run is
-computed again. A file is written to a temporary name and renamed into place, so a
+noise, the package versions and a hash of the package's source (mpcbench.provenance);
+change any of them and the run is computed again. A file is written to a temporary name and renamed into place, so a
 killed writer leaves no half-file under a key. The store holds pickles the runner wrote
 itself; do not load stores from elsewhere.
 """
