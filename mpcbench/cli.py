@@ -18,7 +18,7 @@ from mpcbench.controllers.types import DEFAULT_READING
 from mpcbench.errors import InputError
 from mpcbench.formulations.relaxed import READINGS
 from mpcbench.kinds import KINDS
-from mpcbench.run import RunOptions, execute
+from mpcbench.run import RunItem, RunOptions, execute
 from mpcbench.store import RunStore
 from mpcbench.studyfile import kind_of, read_file
 
@@ -55,15 +55,31 @@ def _main(args: argparse.Namespace) -> int:
         return EXIT_OK
     options = RunOptions(repeat=args.repeat, warmup=args.warmup)
     paths = args.studies or [STUDIES_DIR / name for name in PAPER_STUDIES]
+    stores: list[RunStore] = []
     try:
-        loaded = [_load(path) for path in paths]
-        plans = [(item, item.kind.items(item.spec, options)) for item in loaded]
-        stores = [RunStore(_out_dir(args, item) / "runs") for item in loaded]
+        try:
+            loaded = [_load(path) for path in paths]
+            _unique_folders(args, loaded)
+            plans = [(item, item.kind.items(item.spec, options)) for item in loaded]
+            stores = [RunStore(_out_dir(args, item) / "runs") for item in loaded]
+            for store in stores:
+                store.prepare()  # an unwritable results folder fails here, not after the runs
+        except InputError as exc:
+            print(f"run-study: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        return _run(args, options, loaded, plans, stores)
+    finally:
         for store in stores:
-            store.prepare()  # an unwritable results directory fails here, not after the runs
-    except InputError as exc:
-        print(f"run-study: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+            store.close()
+
+
+def _run(
+    args: argparse.Namespace,
+    options: RunOptions,
+    loaded: list[Loaded],
+    plans: list[tuple[Loaded, list[RunItem]]],
+    stores: list[RunStore],
+) -> int:
     for item in loaded:
         for warning in item.kind.warnings(item.spec):
             print(f"run-study: warning: {warning}", file=sys.stderr)
@@ -131,10 +147,26 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _load(path: Path) -> Loaded:
-    """The file read once, its kind picked once, its spec validated (nothing built)."""
-    data, sha256 = read_file(path)
-    kind = KINDS[kind_of(data, path)]
-    return Loaded(Path(path), kind, kind.load(Path(path), data, sha256))
+    """The file read once, its kind picked once, its spec validated (nothing built); an
+    error names the file."""
+    try:
+        data, sha256 = read_file(path)
+        kind = KINDS[kind_of(data, path)]
+        return Loaded(Path(path), kind, kind.load(Path(path), data, sha256))
+    except InputError as exc:
+        if str(path) in str(exc):
+            raise
+        raise type(exc)(f"{path}: {exc}") from exc
+
+
+def _unique_folders(args: argparse.Namespace, loaded: list[Loaded]) -> None:
+    folders = [_out_dir(args, item) for item in loaded]
+    for item, folder in zip(loaded, folders, strict=True):
+        if folders.count(folder) > 1:
+            raise InputError(
+                f"{item.path}: its results folder {folder} is also another file's "
+                "(give the studies different names)"
+            )
 
 
 def _out_dir(args: argparse.Namespace, item: Loaded) -> Path:

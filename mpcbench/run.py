@@ -4,7 +4,7 @@ A kind (mpcbench.kinds) expands its spec into RunItems; `execute` runs them in o
 
 - a run already in the store (same key: mpcbench.store.run_key) is taken from it;
 - a run that raises is recorded as status `error` with its message, and the study
-  goes on;
+  goes on; it is not stored, so the next invocation tries it again;
 - each finished run goes into the store at once (atomically), so a killed study
   resumes where it stopped;
 - Ctrl-C stops after the run in progress is abandoned (a solver that caught the
@@ -152,14 +152,14 @@ def execute(
         if log:
             print(f"  [{index}/{len(items)}] {item.label} ...", end="", flush=True, file=sys.stderr)
         try:
-            with sigint_held():
-                result = run_one(item)
+            result = run_one(item)
         except KeyboardInterrupt:
             executed.interrupted = True
             if log:
                 print(" interrupted", file=sys.stderr)
             break
-        store.put(key, result)
+        if result.row["status"] != "error":  # a run that raised is tried again next time
+            store.put(key, result)
         executed.results.append(result)
         computed += 1
         if log:
@@ -185,8 +185,8 @@ def run_one(item: RunItem) -> RunResult:
         floor = timing_floor_ns(plant, scenario)
         for _ in range(item.timing.repeat):
             controller = spec.build(plant)
-            runs.append(
-                simulate(
+            with sigint_held():  # a solver must not swallow Ctrl-C (mpcbench.signals)
+                trajectory = simulate(
                     plant,
                     scenario,
                     controller,
@@ -195,7 +195,7 @@ def run_one(item: RunItem) -> RunResult:
                     noise_std=noise,
                     noise_seed=item.noise_seed,
                 )
-            )
+            runs.append(trajectory)
         trajectory = runs[0]
         row = _with_type(run_metrics(trajectory) | repeat_timing(runs), spec.type)
         row["repeat_u_max_diff"] = max(_input_difference(trajectory, t) for t in runs)

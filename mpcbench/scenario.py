@@ -9,6 +9,10 @@ import numpy as np
 from mpcbench.errors import InputError
 from mpcbench.model import Plant, as_vector
 
+MAX_STEPS = 100_000
+"""Longest scenario in closed-loop steps: a run logs about a hundred numbers a step, and
+the paper's scenarios are 60 steps long."""
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -50,6 +54,11 @@ class Scenario:
         steps = _step_index(duration_s, plant.Ts, f"{where}: duration_s")
         if steps < 1:
             raise InputError(f"{where}: duration_s must cover at least one sampling period")
+        if steps > MAX_STEPS:
+            raise InputError(
+                f"{where}: duration_s = {duration_s} s is {steps} steps; at most {MAX_STEPS} "
+                "(mpcbench.scenario.MAX_STEPS)"
+            )
         if not reference or not bounds:
             raise InputError(f"{where}: needs at least one reference entry and one bounds entry")
         horizon = steps + 1  # w(steps) is the last preview value; later ones hold it

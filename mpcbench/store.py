@@ -7,9 +7,10 @@ stopped.
 The key (`run_key`) hashes the plant matrices (nominal and simulated), the scenario's
 arrays, the controller's type, name, settings and backend, the timing protocol, the
 noise, the package versions and a hash of the package's source (mpcbench.provenance);
-change any of them and the run is computed again. A file is written to a temporary name and renamed into place, so a
-killed writer leaves no half-file under a key. The store holds pickles the runner wrote
-itself; do not load stores from elsewhere.
+change any of them and the run is computed again. A file is written to a temporary name
+and renamed into place, so a killed writer leaves no half-file under a key. A lock file
+keeps a second process out of the same results folder. The store holds pickles the
+runner wrote itself; do not load stores from elsewhere.
 """
 
 from __future__ import annotations
@@ -19,11 +20,16 @@ import json
 import os
 import pickle
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
 from mpcbench.errors import InputError
+
+try:
+    import fcntl
+except ImportError:  # Windows: no lock; one process per results folder is then the user's care
+    fcntl = None  # type: ignore[assignment]
 
 FORMAT = 1
 """Bumped when what a stored run holds changes; older files are then recomputed."""
@@ -56,20 +62,38 @@ class RunStore:
 
     def __init__(self, folder: Path | None) -> None:
         self.folder = folder
+        self._lock: IO[bytes] | None = None
 
     def prepare(self) -> None:
-        """Create the folder and prove it writable, before any run starts."""
-        if self.folder is None:
+        """Create the folder, prove it writable and take its lock, before any run starts:
+        two processes never write one results folder (the second gets an InputError)."""
+        if self.folder is None or self._lock is not None:
             return
         probe = self.folder / ".write-probe"
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
             probe.write_bytes(b"")
             probe.unlink()
+            lock = (self.folder / ".lock").open("wb")
         except OSError as exc:
             raise InputError(
                 f"results directory {self.folder.parent}: not writable ({exc.strerror})"
             ) from exc
+        if fcntl is not None:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                lock.close()
+                raise InputError(
+                    f"results directory {self.folder.parent}: in use by another run-study"
+                ) from exc
+        self._lock = lock
+
+    def close(self) -> None:
+        """Release the folder's lock."""
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
         for stale in self.folder.glob("*.tmp"):  # a writer killed mid-write
             stale.unlink(missing_ok=True)
 

@@ -401,3 +401,37 @@ def test_settings_the_plant_cannot_take_are_refused_at_load(tmp_path: Path) -> N
     flag = SMALL.replace(weights, weights.replace("[[", 'preview = "no"\n[['), 1)
     with pytest.raises(InputError, match=r"controller unconstrained\.preview: expected true"):
         load_study(_study(tmp_path, flag))
+
+
+def test_a_run_that_raised_is_tried_again_next_time(tmp_path: Path, monkeypatch) -> None:
+    """A run that raised is recorded, not stored: the next invocation computes it again
+    while the finished runs come from the store."""
+    real = solvers.make_backend
+    crash = {"on": True}
+
+    def make_backend(name, warm_start=True, options=None):  # type: ignore[no-untyped-def]
+        backend = real(name, warm_start, options)
+        return FailingOn(backend, set(), {2}) if name == "osqp" and crash["on"] else backend
+
+    monkeypatch.setattr(solvers, "make_backend", make_backend)
+    study = study_from_dict(tomllib.loads(SMALL))
+    store = RunStore(tmp_path / "runs")
+    first = execute(study_items(study), store, log=False)
+    assert len(first.failed) == 2 and first.reused == 0
+    crash["on"] = False
+    second = execute(study_items(study), store, log=False)
+    assert second.reused == 10 and second.failed == []
+
+
+def test_one_results_folder_for_one_process(tmp_path: Path) -> None:
+    """Two stores on one folder: the second is refused (a lock), as are two files of
+    one command line that would write the same folder."""
+    first = RunStore(tmp_path / "small" / "runs")
+    first.prepare()
+    with pytest.raises(InputError, match="in use by another run-study"):
+        RunStore(tmp_path / "small" / "runs").prepare()
+    first.close()
+    RunStore(tmp_path / "small" / "runs").prepare()  # free again
+    study = _study(tmp_path, SMALL, "a.toml")
+    other = _study(tmp_path, SMALL, "b.toml")
+    assert main([str(study), str(other), "--results-dir", str(tmp_path / "r")]) == 2

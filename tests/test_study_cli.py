@@ -495,4 +495,4 @@ def test_slash_in_controller_name_is_rejected_or_harmless(tmp_path: Path) -> Non
     text = study_text(controllers=UNCONSTRAINED.replace('"unconstrained"\nN', '"a/b"\nN'))
     results = tmp_path / "res"
     assert run_cli(write_study(tmp_path, text), results) in (0, 2)
-    assert not (results / ".small.tmp").exists()
+    assert not list(results.glob(".small.*tmp"))

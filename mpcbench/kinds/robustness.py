@@ -88,9 +88,14 @@ def load(path: Path, data: dict[str, Any], sha256: str) -> Robustness:
         isinstance(c, dict) and {"name", "solver"} <= set(c) for c in constrained
     ):
         raise InputError("robustness.constrained: expected a list of {name, solver} tables")
+    pairs = [(c["name"], c["solver"]) for c in constrained]
+    if len(set(pairs)) != len(pairs) or any(set(c) - {"name", "solver"} for c in constrained):
+        raise InputError(
+            "robustness.constrained: expected distinct {name, solver} tables with no other keys"
+        )
     relaxed = pick(str(data.get("relaxed", "relaxed")), None)
     if relaxed.type != "relaxed":
-        raise InputError(f"robustness.relaxed: {relaxed.name} is a {relaxed.type} controller")
+        raise InputError(f"robustness.relaxed: {relaxed.name} is not a relaxed controller")
     return Robustness(
         name=check_name(data.get("name", "robustness"), "robustness.name"),
         description=str(data.get("description", "")),
@@ -309,7 +314,8 @@ def _relative_cost(frame: pd.DataFrame, spec: Robustness) -> pd.DataFrame:
         frame["relative_cost"] = math.nan
         return frame
     iae = [c for c in frame.columns if c.startswith("iae_y")]
-    ref = frame[frame["controller"] == spec.constrained[0].name]
+    first = spec.constrained[0]
+    ref = frame[(frame["controller"] == first.name) & (frame["solver"] == first.solver)]
     ref = ref.set_index(["sweep", "level", "seed"])[iae]
     nominal = ref.loc[("nominal", 1.0, 0)]
 

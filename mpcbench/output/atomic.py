@@ -21,7 +21,7 @@ def write_atomically(
     rename; on any failure the staging folder is removed and out_dir is untouched."""
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = out_dir.parent / f".{out_dir.name}.tmp"
+    staging = out_dir.parent / f".{out_dir.name}.{os.getpid()}.tmp"
     shutil.rmtree(staging, ignore_errors=True)
     try:
         staging.mkdir()
@@ -37,7 +37,7 @@ def write_atomically(
 
 
 def _swap_into_place(staging: Path, out_dir: Path) -> None:
-    previous = out_dir.parent / f".{out_dir.name}.old"
+    previous = out_dir.parent / f".{out_dir.name}.{os.getpid()}.old"
     shutil.rmtree(previous, ignore_errors=True)
     if out_dir.exists():
         os.replace(out_dir, previous)

@@ -153,7 +153,13 @@ def make_backend(
             "is not installed; "
             f"install it with: {info.install}"
         )
-    module = importlib.import_module(f"mpcbench.solvers.{info.module}")
+    try:
+        module = importlib.import_module(f"mpcbench.solvers.{info.module}")
+    except ImportError as exc:  # present but broken (a failed build, a missing library)
+        raise SolverNotFound(
+            f"solver {name!r}: its package is installed but does not import ({exc}); "
+            f"reinstall it with: {info.install}"
+        ) from exc
     return getattr(module, info.cls)(name, warm_start, dict(options or {}))
 
 

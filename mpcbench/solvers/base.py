@@ -42,10 +42,28 @@ class Stopwatch:
 def merge_options(
     backend: str, options: dict[str, object], defaults: dict[str, object]
 ) -> dict[str, object]:
-    """The backend's defaults updated by the study's options; unknown keys are an error."""
+    """The backend's defaults updated by the study's options; unknown keys, and values
+    not of their default's kind (a number for a number, true/false for a flag, text for
+    text), are an error."""
     unknown = sorted(set(options) - set(defaults))
     if unknown:
         raise InputError(
             f"solver {backend}: unknown options {unknown}; expected some of {sorted(defaults)}"
         )
+    for key, value in options.items():
+        if not _same_kind(value, defaults[key]):
+            raise InputError(
+                f"solver {backend}: option {key} = {value!r}; expected "
+                f"{type(defaults[key]).__name__} like the default {defaults[key]!r}"
+            )
     return {**defaults, **options}
+
+
+def _same_kind(value: object, default: object) -> bool:
+    if isinstance(default, bool) or isinstance(value, bool):
+        return isinstance(value, bool) and isinstance(default, bool)
+    if isinstance(default, int | float):
+        return isinstance(value, int | float) and (
+            isinstance(default, float) or value == int(value)
+        )
+    return default is None or isinstance(value, type(default))
