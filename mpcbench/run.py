@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mpcbench.controllers.types import ControllerSpec
+from mpcbench.controllers.types import TYPES, ControllerSpec
 from mpcbench.metrics import avoidable_violation_steps, repeat_timing, run_metrics
 from mpcbench.model import Plant
 from mpcbench.provenance import code_hash, package_versions
@@ -68,12 +68,7 @@ class RunItem:
                         for k in ("x0", "u0", "reference", "ymin", "ymax", "umin", "umax")
                     },
                 },
-                "controller": {
-                    "name": self.controller.name,
-                    "type": self.controller.type,
-                    "settings": self.controller.settings,
-                    "solver": self.controller.solver,
-                },
+                "controller": _controller_parts(self.controller),
                 "timing": {"warmup": self.timing.warmup_steps, "repeat": self.timing.repeat},
                 "noise": {"std": self.noise_std, "seed": self.noise_seed},
                 "tags": [list(t) for t in self.tags],
@@ -219,6 +214,22 @@ def run_one(item: RunItem) -> RunResult:
         return RunResult(
             scenario.name, spec, row, None, dict(spec.settings), message, item, recorded
         )
+
+
+def _controller_parts(spec: ControllerSpec) -> dict[str, object]:
+    """What of a controller decides its run: every setting with the type's defaults filled
+    in, and only its own backend's options (not the list of backends it was one of)."""
+    settings = {**TYPES[spec.type].defaults, **spec.settings}
+    settings.pop("solvers", None)
+    options = settings.pop("solver_options", {})
+    own = options.get(spec.solver, {}) if spec.solver else {}
+    return {
+        "name": spec.name,
+        "type": spec.type,
+        "solver": spec.solver,
+        "settings": settings,
+        "options": own,
+    }
 
 
 def _plant_parts(plant: Plant) -> dict[str, object]:

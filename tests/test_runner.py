@@ -21,7 +21,7 @@ from mpcbench.cli import main
 from mpcbench.errors import InputError
 from mpcbench.model import MAX_HORIZON
 from mpcbench.qp import Solution
-from mpcbench.run import execute, study_items
+from mpcbench.run import environment_key, execute, study_items
 from mpcbench.store import RunStore
 from mpcbench.studyfile import load_study, study_from_dict
 
@@ -435,3 +435,25 @@ def test_one_results_folder_for_one_process(tmp_path: Path) -> None:
     study = _study(tmp_path, SMALL, "a.toml")
     other = _study(tmp_path, SMALL, "b.toml")
     assert main([str(study), str(other), "--results-dir", str(tmp_path / "r")]) == 2
+
+
+def test_the_run_key_changes_with_what_decides_the_run_only(tmp_path: Path) -> None:
+    """Another backend's options, the list of backends and a default written out leave
+    a run's key alone; its own options and its settings change it."""
+    def keys(text: str) -> dict[str, str]:
+        study = study_from_dict(tomllib.loads(text))
+        env = environment_key()
+        return {item.label: item.key(env) for item in study_items(study)}
+
+    base = keys(SMALL)
+    same = SMALL.replace(
+        'solvers = ["quadprog", "osqp", "daqp", "proxsuite"]',
+        'solvers = ["quadprog", "osqp", "daqp"]\nwarm_start = true\n'
+        "[controllers.solver_options.osqp]\nmax_iter = 3999",
+    )
+    changed = keys(same)
+    assert changed["small: step / alamir/quadprog"] == base["small: step / alamir/quadprog"]
+    assert changed["small: step / alamir/osqp"] != base["small: step / alamir/osqp"]
+    alpha = keys(SMALL.replace("alpha = 3.7", "alpha = 3.8"))
+    assert alpha["small: step / relaxed"] != base["small: step / relaxed"]
+    assert alpha["small: step / unconstrained"] == base["small: step / unconstrained"]
