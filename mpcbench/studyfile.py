@@ -59,7 +59,7 @@ from mpcbench import solvers
 from mpcbench.controllers.relaxed_paths import PATHS as RELAXED_PATHS
 from mpcbench.controllers.relaxed_paths import SOLVER_NAMES
 from mpcbench.controllers.types import DEFAULT_READING, TYPES, ControllerSpec
-from mpcbench.errors import InputError
+from mpcbench.errors import InputError, SolverNotFound
 from mpcbench.formulations.relaxed import READINGS
 from mpcbench.model import Plant, as_matrix
 from mpcbench.paper import PAPER_CASES
@@ -400,7 +400,11 @@ def _relaxed_specs(name: str, settings: dict[str, Any], where: str) -> list[Cont
 
 def _backend_names(value: Any, kind: str, where: str) -> tuple[list[str], list[str]]:
     """Explicit names must be installed (SolverNotFound otherwise); "installed" takes the
-    backends that suit the formulation and reports the missing ones."""
+    backends that suit the formulation and reports the missing ones. A type with solvers
+    of its own (`ControllerType.own_solvers`, such as cvxpy-mpc) takes them from there."""
+    own_solvers = TYPES[kind].own_solvers
+    if own_solvers is not None:
+        return _own_solver_names(value, own_solvers(), where)
     if value == "installed":
         suits = [
             name
@@ -421,6 +425,28 @@ def _backend_names(value: Any, kind: str, where: str) -> tuple[list[str], list[s
     for name in value:
         if not solvers.is_installed(name):
             solvers.make_backend(name)  # raises SolverNotFound with the install hint
+    return list(value), []
+
+
+def _own_solver_names(
+    value: Any, status: dict[str, str], where: str
+) -> tuple[list[str], list[str]]:
+    """`_backend_names` for solvers that are not QP backends: `status` maps every name the
+    type accepts to '' (usable here) or to why not, with the install hint."""
+    if value == "installed":
+        names = [name for name, why in status.items() if not why]
+        warnings = [f"solver {name} skipped: {why}" for name, why in status.items() if why]
+        if not names:
+            raise InputError(f"{where}.solvers: none of {list(status)} can run here")
+        return names, warnings
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise InputError(f'{where}.solvers: expected "installed" or a list of solver names')
+    _unique(value, f"{where}.solvers")
+    for name in value:
+        if name not in status:
+            raise InputError(f"{where}.solvers: expected some of {list(status)}, got {name!r}")
+        if status[name]:
+            raise SolverNotFound(f"{where}.solvers: {name} cannot run here: {status[name]}")
     return list(value), []
 
 

@@ -29,6 +29,9 @@ SPEEDUP_CLAIM = 100.0
 
 def _valid_constrained(rows: pd.DataFrame) -> pd.DataFrame:
     """Complete constrained runs whose every answer passed its checks."""
+    needed = ("controller_type", "complete", "failed_steps", "inaccurate_steps")
+    if any(column not in rows for column in needed):  # every run raised: no metrics
+        return rows.iloc[0:0]
     keep = rows["controller_type"].isin(CONSTRAINED_TYPES) & rows["complete"].astype(bool)
     keep &= (rows["failed_steps"] == 0) & (rows["inaccurate_steps"] == 0)
     return rows[keep]

@@ -35,6 +35,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("verdict", "activity", "simulate", "controllers"),
     ("metrics",),
     ("controllers.constrained", "controllers.relaxed_paths", "controllers.relaxed"),
+    ("controllers.cvxpy_mpc",),
     ("controllers.types",),
     ("studyfile",),
     ("run",),

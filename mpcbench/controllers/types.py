@@ -7,6 +7,7 @@ check and the build.
     alamir          condensed constrained MPC                     yes
     alamir-sparse   multi-stage constrained MPC (for HPIPM)       yes
     wang            Wang's delta-u MPC                            yes
+    cvxpy-mpc       the alamir problem written in cvxpy           yes (its own solvers)
 
 `check` validates every setting against the plant and builds nothing expensive, so a
 study is validated before any run starts and a compiled path compiles at its run, not
@@ -25,6 +26,7 @@ import numpy as np
 from mpcbench import solvers
 from mpcbench.controllers.base import Controller, check_law_failure_policy
 from mpcbench.controllers.constrained import ConstrainedMPC, check_policies
+from mpcbench.controllers.cvxpy_mpc import CvxpyMPC, check_solver, solver_settings, solver_status
 from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
 from mpcbench.controllers.relaxed_paths import PATHS as RELAXED_PATHS
 from mpcbench.controllers.relaxed_paths import SOLVER_NAMES
@@ -93,6 +95,10 @@ class ControllerType:
     stages: bool = False
     """Its QP carries the multi-stage structure (backends that need stages suit it)."""
     defaults: dict[str, Any] = field(default_factory=dict)
+    own_solvers: Callable[[], dict[str, str]] | None = None
+    """For a per-backend type whose solvers are not QP backends of solvers.REGISTRY: every
+    solver name it accepts, mapped to '' where it can run here, else to why not (with the
+    install hint). studyfile expands `solvers` from it the way it does from the registry."""
 
 
 def horizon(spec: ControllerSpec) -> int:
@@ -243,6 +249,33 @@ def _build_constrained(spec: ControllerSpec, plant: Plant) -> Controller:
     )
 
 
+def _check_cvxpy_mpc(spec: ControllerSpec, plant: Plant) -> None:
+    """Settings as for alamir, the policies, the solver and its options; no cvxpy build."""
+    flag(spec, "preview")
+    flag(spec, "soft_outputs")
+    flag(spec, "warm_start")
+    _formulation_settings(spec, plant)
+    check_policies(setting(spec, "fallback"), setting(spec, "on_inaccurate"))
+    solver = check_solver(spec.solver)
+    solver_settings(solver, setting(spec, "solver_options").get(solver, {}))
+
+
+def _build_cvxpy_mpc(spec: ControllerSpec, plant: Plant) -> Controller:
+    _check_cvxpy_mpc(spec, plant)
+    settings = _formulation_settings(spec, plant)
+    assert isinstance(settings, AlamirSettings) and spec.solver is not None
+    return CvxpyMPC(
+        plant,
+        settings,
+        spec.solver,
+        preview=flag(spec, "preview"),
+        warm_start=flag(spec, "warm_start"),
+        fallback=setting(spec, "fallback"),
+        on_inaccurate=setting(spec, "on_inaccurate"),
+        options=setting(spec, "solver_options").get(spec.solver, {}),
+    )
+
+
 FORMULATIONS: dict[str, Callable[[Plant, Any], QPFormulation]] = {
     "alamir": alamir_condensed,
     "alamir-sparse": alamir_sparse,
@@ -304,5 +337,13 @@ TYPES: dict[str, ControllerType] = {
         _build_constrained,
         per_backend=True,
         defaults=CONSTRAINED_DEFAULTS,
+    ),
+    "cvxpy-mpc": ControllerType(
+        CONSTRAINED_FIELDS | SOFT_FIELDS,
+        _check_cvxpy_mpc,
+        _build_cvxpy_mpc,
+        per_backend=True,
+        defaults=CONSTRAINED_DEFAULTS,
+        own_solvers=solver_status,
     ),
 }

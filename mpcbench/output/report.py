@@ -271,6 +271,15 @@ TIMING_COLUMNS = (
 )
 
 
+USER_PATHS = {"cvxpy-mpc": "the cvxpy user's path"}
+"""Controller types whose rows the timing table labels (what a user of that tool writes)."""
+
+
+def _controller_cell(row: pd.Series) -> str:
+    label = USER_PATHS.get(str(row.get("controller_type", "")))
+    return f"{row['controller']} ({label})" if label else str(row["controller"])
+
+
 def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) -> list[str]:
     header = ["controller", "solver", *(label for label, _ in TIMING_COLUMNS)]
     header.insert(10, "medians over repeats us")
@@ -281,7 +290,7 @@ def _timing_table(scenario: str, rows: pd.DataFrame, paper: PaperCase | None) ->
         "|" + "---|" * len(header),
     ]
     for _, row in rows.iterrows():
-        cells = [row["controller"], row["solver"]]
+        cells = [_controller_cell(row), row["solver"]]
         cells += [fmt(row.get(key)) for _, key in TIMING_COLUMNS]
         cells.insert(10, _spread_cell(row))
         lines.append("| " + " | ".join(map(str, cells)) + " |")
