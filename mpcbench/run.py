@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mpcbench.controllers.types import TYPES, ControllerSpec
+from mpcbench.errors import CompilerUnavailable
+from mpcbench.fastpaths.compiled import find_compiler
 from mpcbench.metrics import avoidable_violation_steps, repeat_timing, run_metrics
 from mpcbench.model import Plant
 from mpcbench.provenance import code_hash, package_versions
@@ -223,13 +225,17 @@ def _controller_parts(spec: ControllerSpec) -> dict[str, object]:
     settings.pop("solvers", None)
     options = settings.pop("solver_options", {})
     own = options.get(spec.solver, {}) if spec.solver else {}
-    return {
-        "name": spec.name,
-        "type": spec.type,
-        "solver": spec.solver,
-        "settings": settings,
-        "options": own,
-    }
+    parts = {"name": spec.name, "type": spec.type, "solver": spec.solver, "settings": settings}
+    if settings.get("path") == "compiled":  # without a compiler the run is the dense path's
+        parts["compiler"] = _compiler()
+    return parts | {"options": own}
+
+
+def _compiler() -> str:
+    try:
+        return " ".join(find_compiler())
+    except CompilerUnavailable:
+        return ""
 
 
 def _plant_parts(plant: Plant) -> dict[str, object]:

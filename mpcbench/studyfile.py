@@ -55,6 +55,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mpcbench import solvers
 from mpcbench.controllers.relaxed_paths import PATHS as RELAXED_PATHS
 from mpcbench.controllers.relaxed_paths import SOLVER_NAMES
@@ -286,17 +288,37 @@ def check_name(name: object, field_name: str) -> str:
 
 
 def _plant(spec: Any, base_dir: Path) -> Plant:
+    """A bundled plant, one from a .py file, or an inline table; its name becomes part of
+    file names, so it follows the name rule whatever its source."""
     if isinstance(spec, str):
         if not spec.endswith(".py"):
             return get_plant(spec)
         path = Path(spec) if Path(spec).is_absolute() else base_dir / spec
-        return get_plant(str(path))
+        plant = get_plant(str(path))
+        check_name(plant.name, f"study.plant ({path.name}): Plant.name")
+        return plant
     if not isinstance(spec, dict):
         raise InputError("study.plant: expected a plant name, a .py path or a table of matrices")
     return _as_input_error("study.plant", _inline_plant, spec)
 
 
+INLINE_PLANT_FIELDS = {"name", "Ts", "A", "B", "C", "D", "Ac", "Bc", "Cc"} | {
+    f"{kind}_{what}" for kind in ("state", "input", "output") for what in ("names", "units")
+}
+
+
 def _inline_plant(spec: dict[str, Any]) -> Plant:
+    unknown = set(spec) - INLINE_PLANT_FIELDS
+    if unknown:
+        raise InputError(
+            f"study.plant: unknown fields {sorted(unknown)}; expected some of "
+            f"{sorted(INLINE_PLANT_FIELDS)}"
+        )
+    if "D" in spec and np.any(np.asarray(spec["D"], dtype=float) != 0):
+        raise InputError(
+            "study.plant.D: a direct feedthrough is not supported (the paper's models have "
+            "y = C x); give D = 0 or leave it out"
+        )
     name = check_name(spec.get("name", "user_plant"), "study.plant.name")
     if "Ts" not in spec:
         raise InputError("study.plant.Ts: missing sampling time in seconds")
@@ -424,7 +446,10 @@ def _backend_names(value: Any, kind: str, where: str) -> tuple[list[str], list[s
     _unique(value, f"{where}.solvers")
     for name in value:
         if not solvers.is_installed(name):
-            solvers.make_backend(name)  # raises SolverNotFound with the install hint
+            try:
+                solvers.make_backend(name)  # raises SolverNotFound with the install hint
+            except SolverNotFound as exc:
+                raise SolverNotFound(f"{where}.solvers: {exc}") from exc
     return list(value), []
 
 

@@ -440,6 +440,7 @@ def test_one_results_folder_for_one_process(tmp_path: Path) -> None:
 def test_the_run_key_changes_with_what_decides_the_run_only(tmp_path: Path) -> None:
     """Another backend's options, the list of backends and a default written out leave
     a run's key alone; its own options and its settings change it."""
+
     def keys(text: str) -> dict[str, str]:
         study = study_from_dict(tomllib.loads(text))
         env = environment_key()
@@ -457,3 +458,49 @@ def test_the_run_key_changes_with_what_decides_the_run_only(tmp_path: Path) -> N
     alpha = keys(SMALL.replace("alpha = 3.7", "alpha = 3.8"))
     assert alpha["small: step / relaxed"] != base["small: step / relaxed"]
     assert alpha["small: step / unconstrained"] == base["small: step / unconstrained"]
+
+
+SCALAR = """
+name = "scalar"
+plant = {{A = [[0.5]], B = [[1.0]], C = [[1.0]], Ts = 0.1{extra}}}
+[[controllers]]
+type = "unconstrained"
+N = 5
+q = [1.0]
+r = [1.0]
+[[scenarios]]
+name = "hold"
+duration_s = 1.0
+reference = [{{t = 0.0, w = [0.0]}}]
+bounds = [{{t = 0.0, ymin = [-1.0], ymax = [1.0], umin = [-1.0], umax = [1.0]}}]
+"""
+
+
+@pytest.mark.parametrize(
+    ("extra", "expected"),
+    [
+        (", state_name = ['x']", r"study\.plant: unknown fields \['state_name'\]"),
+        (", D = [[5.0]]", r"study\.plant\.D: a direct feedthrough"),
+        (", D = [[0.0]]", None),
+    ],
+    ids=["typo", "feedthrough", "zero-feedthrough"],
+)
+def test_an_inline_plant_with_unknown_fields_or_a_feedthrough_is_refused(
+    tmp_path: Path, extra: str, expected: str | None
+) -> None:
+    path = _study(tmp_path, SCALAR.format(extra=extra))
+    if expected is None:
+        assert load_study(path).plant.n == 1
+        return
+    with pytest.raises(InputError, match=expected):
+        load_study(path)
+
+
+def test_a_py_plant_name_follows_the_name_rule(tmp_path: Path) -> None:
+    (tmp_path / "slash.py").write_text(
+        "from mpcbench.plants import get_plant\nfrom dataclasses import replace\n\n\n"
+        "def plant():\n    return replace(get_plant('tape_transport'), name='x/y')\n"
+    )
+    text = SMALL.replace('plant = "tape_transport"', 'plant = "slash.py"')
+    with pytest.raises(InputError, match=r"study\.plant \(slash\.py\): Plant\.name"):
+        load_study(_study(tmp_path, text))
