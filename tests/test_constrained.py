@@ -30,6 +30,7 @@ from mpcbench.plants import get_plant
 from mpcbench.qp import QPShape, QPStep, Solution, check_solution
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import Trajectory, simulate
+from mpcbench.solvers.hildreth import BOOK
 from mpcbench.studyfile import load_study, study_from_dict
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
@@ -416,3 +417,61 @@ def test_study_outputs_one_row_per_backend_and_a_strict_json_manifest(tmp_path: 
     assert wang["parameters"]["solver"]["package"] == "quadprog"
     frame = pd.read_csv(out / "trajectories" / "tape_transport__s__wang__quadprog.csv")
     assert {"iterations", "primal_residual", "solve_us"} <= set(frame.columns)
+
+
+class Recording:
+    """A real backend whose answers are kept, and replaced by a failure on chosen solves."""
+
+    def __init__(self, backend, fail: set[int]) -> None:  # type: ignore[no-untyped-def]
+        self._backend, self._fail, self.answers = backend, fail, []
+        self.name, self.warm_start = backend.name, backend.warm_start
+
+    def setup(self, shape, first) -> None:  # type: ignore[no-untyped-def]
+        self._backend.setup(shape, first)
+
+    def solve(self, step) -> Solution:  # type: ignore[no-untyped-def]
+        solution = self._backend.solve(step)
+        self.answers.append(solution.x.copy())
+        if len(self.answers) - 1 in self._fail:
+            return Solution(False, np.full_like(solution.x, np.nan), status="failed on purpose")
+        return solution
+
+    def settings(self) -> dict[str, object]:
+        return self._backend.settings()
+
+
+def test_shifted_plan_fallback_applies_the_move_scheduled_j_steps_later() -> None:
+    """After failed solves at steps 5 and 6, the inputs applied are the moves the plan of
+    step 4 scheduled for one and two steps later (condensed z = [u(k); u(k+1); ...]),
+    clipped to the bounds; a 'hold' fallback applies u(4) both times."""
+    pytest.importorskip("quadprog")
+    plant = get_plant("tape_transport")
+    scenario = _output_bound_scenario(plant)
+    formulation = _formulation("alamir", plant, 10, [10.0, 100.0])
+    nu = plant.nu
+    for fallback in ("shifted-plan", "hold"):
+        backend = Recording(solvers.make_backend("quadprog"), fail={5, 6})
+        controller = ConstrainedMPC(plant, formulation, backend, fallback=fallback)
+        traj = simulate(plant, scenario, controller)
+        assert traj.status[5] != "ok" and traj.status[6] != "ok" and traj.status[7] == "ok"
+        plan = backend.answers[4]
+        bounds = (TAPE_BOUNDS["umin"], TAPE_BOUNDS["umax"])
+        if fallback == "shifted-plan":
+            expected = [np.clip(plan[j * nu : (j + 1) * nu], *bounds) for j in (1, 2)]
+        else:
+            expected = [traj.u[4], traj.u[4]]
+        np.testing.assert_allclose(traj.u[5], expected[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(traj.u[6], expected[1], rtol=0, atol=1e-12)
+        assert not np.allclose(expected[0], expected[1]) or fallback == "hold"
+
+
+def test_the_paper_studies_run_wang_book_with_the_books_hildreth_cap() -> None:
+    """Source: Wang (2009), the book's Hildreth loop stops after 38 sweeps at 1e-7; the
+    solver module's BOOK is that setting, and both paper studies use it."""
+    assert BOOK == {"max_sweeps": 38, "tol": 1e-7}
+    for study_file, _ in PAPER.values():
+        study = load_study(STUDIES / study_file)
+        book = [s for s in study.controllers if s.name == "wang-book"]
+        assert book and all(s.solver == "hildreth" for s in book)
+        assert all(s.settings["solver_options"]["hildreth"] == BOOK for s in book)
+        assert all(s.settings["on_inaccurate"] == "apply" for s in book)

@@ -5,11 +5,13 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import casadi as ca
 import numpy as np
 import pytest
 from reference import eq13, random_plant
 
 from mpcbench.errors import InputError
+from mpcbench.formulations.qp import export_qp, parameter_symbols
 from mpcbench.formulations.relaxed import (
     PAPER_LITERAL,
     READINGS,
@@ -156,3 +158,18 @@ def test_named_readings_and_overrides() -> None:
         Reading(q_form="exp")
     with pytest.raises(InputError, match="unknown fields"):
         reading_from_spec({"bogus": 1})
+
+
+@pytest.mark.parametrize("depends", ["Hessian", "constraint matrix"])
+def test_export_qp_refuses_data_that_depend_on_the_parameters(depends: str) -> None:
+    """A cost p_x z'z has the Hessian 2 p_x I, a row u_prev z_1 the gradient u_prev: not a
+    constant-weight QP. export_qp names the formulation and the matrix instead of failing
+    later inside CasADi."""
+    plant = make_plant(np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]))
+    p = parameter_symbols(plant, 2)
+    z = ca.SX.sym("z", 2)
+    J = p["x"][0] * ca.sumsqr(z) if depends == "Hessian" else ca.sumsqr(z)
+    g = p["u_prev"][0] * z[0] if depends == "constraint matrix" else z[0]
+    box = (-ca.inf * ca.SX.ones(2), ca.inf * ca.SX.ones(2))
+    with pytest.raises(InputError, match=f"formulation toy: the {depends} depends"):
+        export_qp("toy", z, p, J, g, (ca.SX(-1.0), ca.SX(1.0)), box)

@@ -16,9 +16,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mpcbench.formulations.relaxed import READINGS, weights_function
+from mpcbench.controllers.relaxed import RelaxedMPC
+from mpcbench.formulations.relaxed import READINGS, reading_from_spec, weights_function
 from mpcbench.output.report import write_results
+from mpcbench.plants import get_plant
 from mpcbench.run import run_study
+from mpcbench.scenario import Scenario
+from mpcbench.simulate import simulate
 from mpcbench.studyfile import load_study
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
@@ -180,3 +184,25 @@ def test_max_c_rule_for_two_inputs() -> None:
     q_max = max_c(*args)[0].full().ravel()
     np.testing.assert_allclose(q_paired, math.exp(2.0) * np.array([1 / 0.7, 1 / 0.1]), rtol=1e-9)
     np.testing.assert_allclose(q_max, math.exp(2.0) * np.array([10.0, 10.0]), rtol=1e-9)
+
+
+@pytest.mark.parametrize("path", ["dense", "riccati", "compiled"])
+def test_a_saturating_reading_applies_inputs_within_their_bounds(path: str) -> None:
+    """With `saturate_input` (reading 'bounded') every applied input lies in [umin, umax]
+    and some sit on a bound; the same reading without clipping asks for more."""
+    plant = get_plant("tape_transport")
+    bounds = {"ymin": [-5.0, -1.0], "ymax": [5.0, 1.0], "umin": [-0.2, -0.05], "umax": [0.2, 0.05]}
+    scenario = Scenario.from_changes(
+        "saturate", plant, 2.0, [(0.0, [0.0, 0.0]), (0.2, [2.0, 0.1])], [(0.0, bounds)]
+    )
+    unclipped = {"base": "bounded", "saturate_input": False}
+    for spec, clipped in (("bounded", True), (unclipped, False)):
+        law = RelaxedMPC(plant, 10, 3.7, reading_from_spec(spec), path=path)
+        traj = simulate(plant, scenario, law)
+        u, lo, hi = traj.u, traj.umin, traj.umax
+        inside = (u >= lo - 1e-12) & (u <= hi + 1e-12)
+        if clipped:
+            assert np.isfinite(u).all() and inside.all()
+            assert np.isclose(np.abs(u), hi).any()
+        else:
+            assert not inside.all()

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from mpcbench.errors import InputError, SolverNotFound
-from mpcbench.qp import QPShape, QPStep, check_solution
+from mpcbench.qp import PRIMAL_TOL, QPShape, QPStep, Solution, check_solution
 from mpcbench.solvers import REGISTRY, is_installed, make_backend
 
 BACKENDS = [name for name, info in REGISTRY.items() if not info.needs_stages]
@@ -205,3 +205,19 @@ def test_unknown_option_is_an_input_error(name):
 def test_unknown_backend_is_solver_not_found():
     with pytest.raises(SolverNotFound):
         make_backend("nope")
+
+
+def test_check_solution_refuses_a_point_just_outside_the_primal_tolerance() -> None:
+    """Hand-made: minimise 1/2 x^2 - x subject to x <= 0.5 (bound 0.5, scale 1 + 0.5).
+    The answer x = 0.5 with multiplier z = 0.5 passes; a point 2e-6 beyond the bound
+    (relative 1.3e-6 > PRIMAL_TOL = 1e-6) fails, one 1e-7 beyond passes."""
+    shape = QPShape(np.eye(1), np.zeros((0, 1)))
+    step = QPStep(np.array([-1.0]), np.zeros(0), np.zeros(0), np.array([-np.inf]), np.array([0.5]))
+    exact = Solution(True, np.array([0.5]), y=np.zeros(0), z=np.array([0.5]))
+    assert check_solution(shape, step, exact).ok
+    for excess, ok in ((2e-6, False), (1e-7, True)):
+        x = np.array([0.5 + excess])
+        answer = Solution(True, x, y=np.zeros(0), z=np.array([1.0 - x[0]]))
+        check = check_solution(shape, step, answer)
+        assert check.primal == pytest.approx(excess) and check.ok is ok
+        assert (excess <= PRIMAL_TOL * 1.5) is ok
