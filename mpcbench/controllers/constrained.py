@@ -25,11 +25,29 @@ from mpcbench.controllers.base import Bounds, StepResult, TwoPhaseStep
 from mpcbench.errors import InputError
 from mpcbench.formulations.qp import QPFormulation
 from mpcbench.model import Plant
-from mpcbench.qp import QPStep, Solution, check_solution, check_step_data
+from mpcbench.qp import Check, QPStep, Solution, check_solution, check_step_data
 from mpcbench.solvers.base import Backend
 
 FALLBACKS = ("shifted-plan", "hold")
 ON_INACCURATE = ("fallback", "apply")
+
+
+def judge(
+    check: Check, problem: str, usable: bool, on_inaccurate: str, solver_status: str
+) -> tuple[str, str]:
+    """A step's status and message from the checks of its answer: 'failed' (bad data,
+    or an answer that failed its checks and is not applied), 'inaccurate' (failed its
+    checks, applied as on_inaccurate = "apply" asks) or 'ok'."""
+    if problem:
+        return "failed", problem
+    if check.ok:
+        return "ok", ""
+    if on_inaccurate == "apply" and usable:
+        return "inaccurate", f"{solver_status}; residual check failed"
+    return "failed", (
+        f"{solver_status}; primal {check.primal:.2e}, dual {check.dual:.2e}, "
+        f"complementarity {check.complementarity:.2e}"
+    )
 
 
 def check_policies(fallback: object, on_inaccurate: object) -> None:
@@ -141,19 +159,10 @@ class ConstrainedMPC(TwoPhaseStep):
             **self._activity(x, data, solution, bounds),
         }
         usable = bool(np.all(np.isfinite(solution.x)))
-        if problem:
-            status, message = "failed", problem
-        elif check.ok or (self.on_inaccurate == "apply" and usable):
+        status, message = judge(check, problem, usable, self.on_inaccurate, solution.status)
+        if status != "failed":
             self._plan, self._plan_age = solution.x.copy(), 0
-            status = "ok" if check.ok else "inaccurate"
-            message = "" if check.ok else f"{solution.status}; residual check failed"
         else:
-            status = "failed"
-            message = (
-                f"{solution.status}; primal {check.primal:.2e}, dual {check.dual:.2e}, "
-                f"complementarity {check.complementarity:.2e}"
-            )
-        if status == "failed":
             self._u_prev = self._fallback_input(bounds)
         return StepResult(
             self._u_prev,

@@ -81,7 +81,7 @@ import scipy.linalg
 from mpcbench.activity import DUAL_TOL as ACTIVE_DUAL_TOL
 from mpcbench.activity import PlanCheck
 from mpcbench.controllers.base import Bounds, StepResult, TwoPhaseStep
-from mpcbench.controllers.constrained import check_policies
+from mpcbench.controllers.constrained import check_policies, judge
 from mpcbench.errors import CompilerUnavailable, InputError, SolverNotFound
 from mpcbench.fastpaths.compiled import default_cache_dir, find_compiler
 from mpcbench.formulations.alamir import AlamirSettings
@@ -763,19 +763,11 @@ class CvxpyMPC(TwoPhaseStep):
             "plan_breaks_u": float(plan_u),
         }
         usable = bool(np.all(np.isfinite(solution.x)))
-        if data_problem or self._error:
-            status, message = "failed", data_problem or self._error
-        elif check.ok or (self.on_inaccurate == "apply" and usable):
+        problem = data_problem or self._error
+        status, message = judge(check, problem, usable, self.on_inaccurate, status_text)
+        if status != "failed":
             self._plan, self._plan_age = self._qp.inputs(solution.x).copy(), 0
-            status = "ok" if check.ok else "inaccurate"
-            message = "" if check.ok else f"{status_text}; residual check failed"
         else:
-            status = "failed"
-            message = (
-                f"{status_text}; primal {check.primal:.2e}, dual {check.dual:.2e}, "
-                f"complementarity {check.complementarity:.2e}"
-            )
-        if status == "failed":
             self._u_prev = self._fallback_input(bounds)
         return StepResult(
             self._u_prev,
