@@ -441,16 +441,21 @@ def _backend_names(value: Any, kind: str, where: str) -> tuple[list[str], list[s
         if not names:
             raise InputError(f"{where}.solvers: none of {suits} is installed")
         return names, warnings
-    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
-        raise InputError(f'{where}.solvers: expected "installed" or a list of solver names')
-    _unique(value, f"{where}.solvers")
-    for name in value:
+    for name in _name_list(value, where):
         if not solvers.is_installed(name):
             try:
                 solvers.make_backend(name)  # raises SolverNotFound with the install hint
             except SolverNotFound as exc:
                 raise SolverNotFound(f"{where}.solvers: {exc}") from exc
     return list(value), []
+
+
+def _name_list(value: Any, where: str) -> list[str]:
+    """An explicit `solvers` list: non-empty, names, no repeats."""
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise InputError(f'{where}.solvers: expected "installed" or a list of solver names')
+    _unique(value, f"{where}.solvers")
+    return value
 
 
 def _own_solver_names(
@@ -464,10 +469,7 @@ def _own_solver_names(
         if not names:
             raise InputError(f"{where}.solvers: none of {list(status)} can run here")
         return names, warnings
-    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
-        raise InputError(f'{where}.solvers: expected "installed" or a list of solver names')
-    _unique(value, f"{where}.solvers")
-    for name in value:
+    for name in _name_list(value, where):
         if name not in status:
             raise InputError(f"{where}.solvers: expected some of {list(status)}, got {name!r}")
         if status[name]:

@@ -50,6 +50,16 @@ def judge(
     )
 
 
+def fallback_input(
+    policy: str, planned: np.ndarray | None, u_before: np.ndarray, bounds: Bounds
+) -> np.ndarray:
+    """The input applied after a failed solve: under "shifted-plan" the move the last
+    accepted plan scheduled for now (`planned`; None once the plan is used up), else the
+    previous input; clipped to the input bounds."""
+    u = planned if policy == "shifted-plan" and planned is not None else u_before
+    return np.clip(u, bounds.umin, bounds.umax)
+
+
 def check_policies(fallback: object, on_inaccurate: object) -> None:
     """What to apply when a solve fails, and whether an inaccurate answer is applied."""
     if fallback not in FALLBACKS:
@@ -189,14 +199,10 @@ class ConstrainedMPC(TwoPhaseStep):
 
     def _fallback_input(self, bounds: Bounds) -> np.ndarray:
         self._plan_age += 1
-        u = self._u_before
-        if (
-            self.fallback == "shifted-plan"
-            and self._plan is not None
-            and self._plan_age < len(self.formulation.input_offsets)
-        ):
-            u = self.formulation.planned_input(self._plan, self._plan_age, self._u_before)
-        return np.clip(u, bounds.umin, bounds.umax)
+        planned = None
+        if self._plan is not None and self._plan_age < len(self.formulation.input_offsets):
+            planned = self.formulation.planned_input(self._plan, self._plan_age, self._u_before)
+        return fallback_input(self.fallback, planned, self._u_before, bounds)
 
     def parameters(self) -> dict[str, object]:
         return {

@@ -81,7 +81,7 @@ import scipy.linalg
 from mpcbench.activity import DUAL_TOL as ACTIVE_DUAL_TOL
 from mpcbench.activity import PlanCheck
 from mpcbench.controllers.base import Bounds, StepResult, TwoPhaseStep
-from mpcbench.controllers.constrained import check_policies, judge
+from mpcbench.controllers.constrained import check_policies, fallback_input, judge
 from mpcbench.errors import CompilerUnavailable, InputError, SolverNotFound
 from mpcbench.fastpaths.compiled import default_cache_dir, find_compiler
 from mpcbench.formulations.alamir import AlamirSettings
@@ -660,7 +660,7 @@ class CvxpyMPC(TwoPhaseStep):
                 "verbose": False,
                 **self.options,
             }
-        self.mpc = build_problem(plant, settings)
+        self.mpc: MPCProblem | None = None  # built at every reset
         self.setup_s = float("nan")
         self.compilation_s: float | None = None
         """cvxpy's compilation at reset (None for cvxpygen, compiled at construction)."""
@@ -674,6 +674,7 @@ class CvxpyMPC(TwoPhaseStep):
     @property
     def problem(self) -> Any:
         """The cvxpy Problem the steps solve (rebuilt at every reset)."""
+        assert self.mpc is not None, "reset() first"
         return self.mpc.problem
 
     def reset(
@@ -778,13 +779,10 @@ class CvxpyMPC(TwoPhaseStep):
         )
 
     def _fallback_input(self, bounds: Bounds) -> np.ndarray:
-        """The move the last accepted plan scheduled for now ("shifted-plan"), or the
-        previous input once it is used up ("hold" always), clipped to the input bounds."""
         self._plan_age += 1
-        u = self._u_before
-        if self.fallback == "shifted-plan" and self._plan is not None and self._plan_age < self.N:
-            u = self._plan[self._plan_age]
-        return np.clip(u, bounds.umin, bounds.umax)
+        usable = self._plan is not None and self._plan_age < self.N
+        planned = self._plan[self._plan_age] if usable else None
+        return fallback_input(self.fallback, planned, self._u_before, bounds)
 
     def parameters(self) -> dict[str, object]:
         solver: dict[str, object] = {
