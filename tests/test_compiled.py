@@ -22,9 +22,11 @@ from mpcbench.controllers.relaxed import RelaxedMPC
 from mpcbench.fastpaths.compiled import (
     INPUT_LAYOUT,
     OUTPUT_LAYOUT,
+    STAGE_BLOCK,
     CompiledPath,
     CompilerUnavailable,
     find_compiler,
+    generate_source,
     relaxed_step_function,
 )
 from mpcbench.formulations.relaxed import READINGS, reading_from_spec, weights_function
@@ -495,3 +497,30 @@ def test_a_non_finite_compiled_step_is_solved_by_the_dense_path(monkeypatch) -> 
     assert faulted.run_status == clean.run_status and "law-failed" not in faulted.status
     np.testing.assert_allclose(faulted.u, clean.u, rtol=0, atol=1e-9)
     np.testing.assert_allclose(faulted.sn, clean.sn, rtol=0, atol=1e-9)
+
+
+def test_generated_c_does_not_grow_with_the_horizon() -> None:
+    # The stage is one function chained in blocks: from N = 10 to N = 160 the C keeps at
+    # most 2 * STAGE_BLOCK - 1 stage call sites (one block plus a remainder) and grows
+    # only by the preview's index table and the fold's levels. Before, with one call site
+    # per stage, the 747's C went from 35 KB to 196 KB over the same horizons.
+    plant, reading = get_plant("boeing747_lateral"), READINGS["bounded"][0]
+    sources = {
+        N: generate_source(relaxed_step_function(plant, N, reading)) for N in (10, 40, 160)
+    }
+    for source in sources.values():
+        assert 1 <= source.count("= relaxed_stage(") <= 2 * STAGE_BLOCK - 1
+    assert len(sources[160]) < 1.3 * len(sources[10])
+
+
+def test_folded_blocks_are_the_inlined_maths_at_a_long_horizon() -> None:
+    # N = 40: four full blocks under the fold and a remainder, bit-identical in the SX VM
+    # to the fully inlined recursion.
+    plant, N, alpha = get_plant("boeing747_lateral"), 40, 4.5
+    reading = READINGS["bounded"][0]
+    called = relaxed_step_function(plant, N, reading)
+    inlined = relaxed_step_function(plant, N, reading, stage_calls=False)
+    rng = np.random.default_rng(40)
+    p = random_point(rng, plant, N)
+    z = np.concatenate([*(np.reshape(p[k], -1) for k in INPUT_LAYOUT[:-1]), [alpha]])
+    np.testing.assert_array_equal(np.asarray(called(z)), np.asarray(inlined(z)))

@@ -1,6 +1,6 @@
 """The relaxed law's step compiled to C: weights (eqs. 18-21), minimiser and saturation.
 
-`relaxed_step_function` builds one CasADi SX Function of one packed input vector and one
+`relaxed_step_function` builds one CasADi Function of one packed input vector and one
 packed output vector,
 
     relaxed_step(z) -> out
@@ -11,8 +11,11 @@ packed output vector,
 (INPUT_LAYOUT, OUTPUT_LAYOUT; w_tilde = w(k+1..k+N) stacked row by row, K_N column-major).
 It evaluates the weights with `weights_function` (inlined, y = C x) and then minimises
 the paper's cost J (no 1/2 factor) with those diagonal weights by a backward Riccati
-recursion on the augmented state xi = [x; u_prev]: the instruction count, the generated
-C and the step time grow linearly in N, where the dense eq. 14 grows as N^3.
+recursion on the augmented state xi = [x; u_prev]: the step time grows linearly in N,
+where the dense eq. 14 grows as N^3. The recursion's stages are one SX Function chained
+by an MX Function (blocks of STAGE_BLOCK calls under a `Function.fold`), so the
+generated C holds one copy of the stage whatever N is: only a table of N nr indices
+(the preview read backwards) grows with N, and gcc's time does not.
 u_unsaturated = u(k) is the first move and K_N = Pi_1 H^-1 F1 (eq. 23; u(k) = -K_N x(k)
 + terms in w~ and u(k-1)), the convention of `RelaxedMPC` and tests/reference.py; u is
 the applied input, u_unsaturated clipped to [umin, umax] when reading.saturate_input
@@ -39,6 +42,7 @@ import shutil
 import subprocess
 import tempfile
 import time
+from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
@@ -268,50 +272,57 @@ def _update_stage(
     )
 
 
-def _stage_function(A: ca.DM, B: ca.DM, CtQ: ca.SX, CtQC: ca.SX) -> ca.Function:
-    """`_update_stage` as a Function that an SX graph calls instead of inlining: the
-    generated C then holds one copy of the stage, called up to N - 2 times, not N copies.
-
-    One packed argument [Pxx | Pxu | Puu | px | pu | r | CtQ | CtQC | w] (matrices by
-    column, CtQ and CtQC by their nonzeros) and one packed result [Pxx | Pxu | Puu | px |
-    pu]. P is dense and CtQ, CtQC keep their own sparsity, so a call runs the operations
-    the inlined stage would on a dense P with no constant entry (and r, CtQ, CtQC with
-    none); the caller only calls it there."""
-    n, nu = B.shape
-    nr = CtQ.shape[1]
-    Pxx, Pxu, Puu = ca.SX.sym("Pxx", n, n), ca.SX.sym("Pxu", n, nu), ca.SX.sym("Puu", nu, nu)
-    px, pu, r, w_j = ca.SX.sym("px", n), ca.SX.sym("pu", nu), ca.SX.sym("r", nu), ca.SX.sym("w", nr)
-    CtQ_s, CtQC_s = ca.SX.sym("CtQ", CtQ.sparsity()), ca.SX.sym("CtQC", CtQC.sparsity())
-    P = (Pxx, Pxu, Puu, px, pu)
-    nxt = _update_stage(A, B, P, ca.diag(r), CtQ_s, CtQC_s, w_j)
-    packed_in = ca.vertcat(*(M.nz[:] for M in (*P, r, CtQ_s, CtQC_s, w_j)))
-    packed_out = ca.vertcat(*(ca.vec(ca.densify(M)) for M in nxt))
-    return ca.Function(
-        "relaxed_stage",
-        [packed_in],
-        [packed_out],
-        ["P_r_CtQ_CtQC_w"],
-        ["P_next"],
-        {"never_inline": True},
-    )
+def _accumulator(P: tuple[ca.SX, ...], r: ca.SX, q: ca.SX) -> ca.SX:
+    """The stage's packed state [Pxx | Pxu | Puu | px | pu | r | q]: the symmetric Pxx
+    and Puu by their upper triangles, the rest by column (P dense)."""
+    Pxx, Pxu, Puu, px, pu = P
+    return ca.vertcat(ca.triu(Pxx).nz[:], Pxu.nz[:], ca.triu(Puu).nz[:], px, pu, r, q)
 
 
-def _call_stage(
-    stage: ca.Function,
-    P: tuple[ca.SX, ...],
-    r: ca.SX,
-    CtQ: ca.SX,
-    CtQC: ca.SX,
-    w_j: ca.SX,
-) -> tuple[ca.SX, ...]:
-    """stage(P, ...) with P unpacked from the packed result into its five blocks."""
-    packed = stage(ca.vertcat(*(M.nz[:] for M in (*P, r, CtQ, CtQC, w_j))))
+def _accumulated_P(acc: ca.SX, n: int, nu: int) -> tuple[tuple[ca.SX, ...], int]:
+    """The five blocks of P from the head of a packed accumulator, and where r starts.
+
+    Pxx and Puu are rebuilt as `_symmetric` builds them (the lower triangle a copy of
+    the upper one), so the values are those that were packed."""
     blocks, start = [], 0
-    for M in P:
-        rows, cols = M.shape
-        blocks.append(ca.reshape(packed[start : start + rows * cols], rows, cols))
-        start += rows * cols
-    return tuple(blocks)
+    for rows, cols, symmetric in ((n, n, True), (n, nu, False), (nu, nu, True)):
+        if symmetric:
+            upper = ca.Sparsity.upper(rows)
+            U = ca.SX(upper, acc[start : start + upper.nnz()])
+            blocks.append(U + ca.triu(U, False).T)
+            start += upper.nnz()
+        else:
+            blocks.append(ca.reshape(acc[start : start + rows * cols], rows, cols))
+            start += rows * cols
+    blocks += [acc[start : start + n], acc[start + n : start + n + nu]]
+    return tuple(blocks), start + n + nu
+
+
+def _output_weights(C: ca.DM, q: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """C' Q (n x nr) and C' Q C, Q = diag(q)."""
+    CtQ = C.T @ ca.diag(q)
+    return CtQ, _symmetric(CtQ @ C)
+
+
+def _stage_function(A: ca.DM, B: ca.DM, C: ca.DM) -> ca.Function:
+    """`_update_stage` as a Function that the step calls instead of inlining: the
+    generated C then holds one copy of the stage, not N copies.
+
+    (acc, w) -> acc_next on the packed accumulator of `_accumulator`: P is updated, r
+    and q pass through (C'Q and C'QC are formed again from q in each stage, which costs
+    less than carrying them), so that `_chained` can chain it. P is dense and q, r
+    have no constant entry, so a call runs the operations the inlined stage would on a
+    dense P with no constant entry; the caller only calls it there."""
+    n, nu = B.shape
+    nr = C.shape[0]
+    acc = ca.SX.sym("acc", n * (n + 1) // 2 + n * nu + nu * (nu + 1) // 2 + n + 2 * nu + nr)
+    P, start = _accumulated_P(acc, n, nu)
+    r, q, w_j = acc[start : start + nu], acc[start + nu :], ca.SX.sym("w", nr)
+    nxt = _update_stage(A, B, P, ca.diag(r), *_output_weights(C, q), w_j)
+    acc_next = _accumulator(tuple(ca.densify(M) for M in nxt), r, q)
+    return ca.Function(
+        "relaxed_stage", [acc, w_j], [acc_next], ["acc", "w"], ["acc_next"], {"never_inline": True}
+    )
 
 
 def _is_symbolic(M: ca.SX) -> bool:
@@ -319,10 +330,94 @@ def _is_symbolic(M: ca.SX) -> bool:
     return not any(e.is_constant() for e in M.nonzeros())
 
 
+@dataclass(frozen=True)
+class _Start:
+    """The step's symbols, its weights and the stage Function (None: every stage inlined)."""
+
+    symbols: dict[str, ca.SX]
+    y: ca.SX
+    q: ca.SX
+    r: ca.SX
+    CtQ: ca.SX
+    CtQC: ca.SX
+    stage: ca.Function | None
+
+
+def _start(plant: Plant, N: int, reading: Reading, stage_calls: bool) -> _Start:
+    n, nu, nr = plant.n, plant.nu, plant.nr
+    x = ca.SX.sym("x", n)
+    y_prev = ca.SX.sym("y_prev", nr)
+    u1, u2, u3 = (ca.SX.sym(s, nu) for s in ("u_km1", "u_km2", "u_km3"))
+    w_tilde = ca.SX.sym("w_tilde", N * nr)
+    ymin, ymax = ca.SX.sym("ymin", nr), ca.SX.sym("ymax", nr)
+    umin, umax = ca.SX.sym("umin", nu), ca.SX.sym("umax", nu)
+    alpha = ca.SX.sym("alpha")
+    symbols = {"x": x, "w_tilde": w_tilde, "ymin": ymin, "ymax": ymax, "umin": umin}
+    symbols |= {"umax": umax, "y_prev": y_prev, "u_km1": u1, "u_km2": u2, "u_km3": u3}
+    symbols["alpha"] = alpha
+    C = ca.sparsify(ca.DM(plant.C))
+    y = C @ x
+    weights = weights_function(nr, nu, reading)
+    q, r = weights(y, y_prev, u1, u2, u3, w_tilde[:nr], ymin, ymax, umin, umax, alpha)
+    CtQ, CtQC = _output_weights(C, q)
+    stage = None
+    if stage_calls and N > 2 and q.is_dense() and r.is_dense() and _is_symbolic(ca.vertcat(q, r)):
+        A, B = (ca.sparsify(ca.DM(M)) for M in (plant.A, plant.B))
+        stage = _stage_function(A, B, C)
+    return _Start({k: symbols[k] for k in INPUT_LAYOUT}, y, q, r, CtQ, CtQC, stage)
+
+
+def _w(start: _Start, nr: int, i: int) -> ca.SX:
+    """w(k+i), i = 1..N, from the stacked preview."""
+    return start.symbols["w_tilde"][(i - 1) * nr : i * nr]
+
+
+def _inlined_stages(plant: Plant, N: int, start: _Start) -> tuple[tuple[ca.SX, ...], int]:
+    """P after the stages N - 1, N - 2, ... that are inlined, and the stage j it stops at:
+    the first one the stage Function can run (P dense, no constant entry), 0 when none."""
+    A, B = (ca.sparsify(ca.DM(M)) for M in (plant.A, plant.B))
+    n, nu, nr = plant.n, plant.nu, plant.nr
+    R = ca.diag(start.r)
+    P = (start.CtQC, ca.SX(n, nu), ca.SX(nu, nu), -start.CtQ @ _w(start, nr, N), ca.SX(nu, 1))
+    for j in reversed(range(1, N)):
+        if start.stage is not None and all(M.is_dense() and _is_symbolic(M) for M in P):
+            return P, j
+        P = _update_stage(A, B, P, R, start.CtQ, start.CtQC, _w(start, nr, j))
+    return P, 0
+
+
+def _results(
+    plant: Plant, start: _Start, P: tuple[ca.SX, ...], q: ca.SX, r: ca.SX
+) -> dict[str, ca.SX]:
+    """Stage 0 (the first move) from P_1, and the results (OUTPUT_LAYOUT) before
+    saturation."""
+    A, B = (ca.sparsify(ca.DM(M)) for M in (plant.A, plant.B))
+    symbols = start.symbols
+    x, u1, u2 = symbols["x"], symbols["u_km1"], symbols["u_km2"]
+    L, inv_diag, Zx, Zu, zg = _factor_stage(A, B, *P, ca.diag(r))
+    u = -_backward(L, inv_diag, Zx @ x + Zu @ u1 + zg)
+    K_N = _backward(L, inv_diag, Zx)  # M^-1 Gx = Pi_1 H^-1 F1
+    results = {"u": u, "K_N": ca.vec(K_N), "q": q, "r": r}
+    results |= {"next_y_prev": start.y, "next_u_km1": u, "next_u_km2": u1}
+    results |= {"next_u_km3": u2, "u_unsaturated": u}
+    return results
+
+
+def _saturated(
+    results: dict[str, ca.SX], symbols: dict[str, ca.SX], reading: Reading
+) -> dict[str, ca.SX]:
+    """The applied input (clipped when the reading saturates) in u and next_u_km1."""
+    if reading.saturate_input:
+        u = _clip(results["u_unsaturated"], symbols["umin"], symbols["umax"])
+        results = {**results, "u": u, "next_u_km1": u}
+    return {name: ca.densify(results[name]) for name in OUTPUT_LAYOUT}
+
+
 def _step_expressions(
     plant: Plant, N: int, reading: Reading, stage_calls: bool = True
 ) -> tuple[dict[str, ca.SX], dict[str, ca.SX]]:
-    """The symbols (INPUT_LAYOUT) and results (OUTPUT_LAYOUT) of one relaxed step.
+    """The symbols (INPUT_LAYOUT) and results (OUTPUT_LAYOUT) of one relaxed step, as
+    one SX graph.
 
     Value function V_j(xi) = xi' P_j xi + 2 p_j' xi + const on xi_j = [x(k+j); u(k+j-1)],
     with P = [[Pxx, Pxu], [Pxu', Puu]]. V_N is the output cost at k+N; going back, each
@@ -331,64 +426,104 @@ def _step_expressions(
 
     stage_calls: once P is structurally dense (from stage N - 2 for a dense A), stages
     1 <= j < N are calls to one `_stage_function` rather than inlined copies: the same
-    operations on the same values (bit-identical results), ~4x less C, and a faster
-    step (the inlined one is bound by fetching its ~100 KB of machine code).
+    operations on the same values (bit-identical results).
     """
+    N = _horizon(N)
+    start = _start(plant, N, reading, stage_calls)
+    P, j = _inlined_stages(plant, N, start)
+    nr = plant.nr
+    if j:
+        assert start.stage is not None
+        acc = _accumulator(P, start.r, start.q)
+        for i in reversed(range(1, j + 1)):
+            acc = start.stage(acc, _w(start, nr, i))
+        P = _accumulated_P(acc, plant.n, plant.nu)[0]
+    results = _results(plant, start, P, start.q, start.r)
+    return start.symbols, _saturated(results, start.symbols, reading)
+
+
+def _folded_step(plant: Plant, N: int, reading: Reading) -> ca.Function | None:
+    """The packed step z -> out as an MX Function that chains the stage calls
+    (`_chained`), or None when no stage is called.
+
+    head (SX: weights and the inlined stages) -> the stage over w(j), j = J..1 -> tail
+    (SX: stage 0, saturation, packing). The same SX operations in the same order as
+    `_step_expressions`, so the same bits; only the call structure differs. The
+    generated C holds one copy of each piece whatever N is: what grows with N is the
+    fold's count, the w_tilde block and an index table of N nr entries (the columns of
+    the preview in backward order)."""
+    start = _start(plant, N, reading, stage_calls=True)
+    P, J = _inlined_stages(plant, N, start)
+    if not J:
+        return None
     n, nu, nr = plant.n, plant.nu, plant.nr
+    z_sx = ca.vertcat(*start.symbols.values())
+    acc0 = _accumulator(P, start.r, start.q)
+    head = ca.Function("relaxed_head", [z_sx], [acc0], {"never_inline": True})
+    acc = ca.SX.sym("acc", acc0.shape[0])
+    P_final, P_size = _accumulated_P(acc, n, nu)
+    r, q = acc[P_size : P_size + nu], acc[P_size + nu :]
+    results = _saturated(_results(plant, start, P_final, q, r), start.symbols, reading)
+    tail = ca.Function(
+        "relaxed_tail", [z_sx, acc], [ca.vertcat(*results.values())], {"never_inline": True}
+    )
+    assert start.stage is not None
+    z = ca.MX.sym("z", z_sx.shape[0])
+    w_block = block_slices(block_sizes(plant, N)[0])["w_tilde"]
+    W = ca.reshape(z[w_block], nr, N)  # column i - 1 is w(k+i)
+    backward = W[:, list(range(J - 1, -1, -1))]  # w(J), ..., w(1)
+    acc_mx = _chained(start.stage, head(z), backward)
+    return ca.Function(FUNCTION_NAME, [z], [tail(z, acc_mx)], ["z"], ["out"])
+
+
+STAGE_BLOCK = 8
+"""Stages per block of `_chained`: the C holds STAGE_BLOCK call sites plus at most
+STAGE_BLOCK - 1 for the remainder, whatever N is."""
+
+
+def _chained(stage: ca.Function, acc: ca.MX, W: ca.MX) -> ca.MX:
+    """stage applied along the columns of W (acc <- stage(acc, W[:, i]), i = 0, 1, ...).
+
+    Blocks of STAGE_BLOCK unrolled calls, folded over the blocks, then the remainder:
+    a fold keeps every intermediate result (one per iteration) in the work vector, so
+    folding single stages would touch J accumulators per step; blocks touch J / 8."""
+    J = W.shape[1]
+    full, rest = divmod(J, STAGE_BLOCK)
+    if full:
+        acc_s = ca.MX.sym("acc", stage.size_in(0))
+        W_s = ca.MX.sym("W", W.shape[0], STAGE_BLOCK)
+        out = acc_s
+        for i in range(STAGE_BLOCK):
+            out = stage(out, W_s[:, i])
+        block = ca.Function("relaxed_stages", [acc_s, W_s], [out], {"never_inline": True})
+        acc = block.fold(full)(acc, W[:, : full * STAGE_BLOCK])
+    for i in range(full * STAGE_BLOCK, J):
+        acc = stage(acc, W[:, i])
+    return acc
+
+
+def _horizon(N: object) -> int:
     if not (isinstance(N, int | np.integer) and N >= 1):
         raise InputError(f"horizon N: expected a positive integer, got {N!r}")
-    N = int(N)
-    A, B, C = (ca.sparsify(ca.DM(M)) for M in (plant.A, plant.B, plant.C))
-    x = ca.SX.sym("x", n)
-    y_prev = ca.SX.sym("y_prev", nr)
-    u1, u2, u3 = (ca.SX.sym(s, nu) for s in ("u_km1", "u_km2", "u_km3"))
-    w_tilde = ca.SX.sym("w_tilde", N * nr)
-    ymin, ymax = ca.SX.sym("ymin", nr), ca.SX.sym("ymax", nr)
-    umin, umax = ca.SX.sym("umin", nu), ca.SX.sym("umax", nu)
-    alpha = ca.SX.sym("alpha")
-
-    y = C @ x
-    weights = weights_function(nr, nu, reading)
-    q, r = weights(y, y_prev, u1, u2, u3, w_tilde[:nr], ymin, ymax, umin, umax, alpha)
-    R = ca.diag(r)
-    CtQ = C.T @ ca.diag(q)  # n x nr
-    CtQC = _symmetric(CtQ @ C)
-    stage = None
-    if stage_calls and N > 2 and all(map(_is_symbolic, (r, CtQ, CtQC))):
-        stage = _stage_function(A, B, CtQ, CtQC)
-
-    def w(i: int) -> ca.SX:  # w(k+i), i = 1..N
-        return w_tilde[(i - 1) * nr : i * nr]
-
-    P = (CtQC, ca.SX(n, nu), ca.SX(nu, nu), -CtQ @ w(N), ca.SX(nu, 1))
-    for j in reversed(range(1, N)):
-        if stage is not None and all(M.is_dense() and _is_symbolic(M) for M in P):
-            P = _call_stage(stage, P, r, CtQ, CtQC, w(j))
-        else:
-            P = _update_stage(A, B, P, R, CtQ, CtQC, w(j))
-    L, inv_diag, Zx, Zu, zg = _factor_stage(A, B, *P, R)
-    u = -_backward(L, inv_diag, Zx @ x + Zu @ u1 + zg)
-    K_N = _backward(L, inv_diag, Zx)  # M^-1 Gx = Pi_1 H^-1 F1
-    u_applied = _clip(u, umin, umax) if reading.saturate_input else u
-    symbols = {"x": x, "w_tilde": w_tilde, "ymin": ymin, "ymax": ymax, "umin": umin}
-    symbols |= {"umax": umax, "y_prev": y_prev, "u_km1": u1, "u_km2": u2, "u_km3": u3}
-    symbols["alpha"] = alpha
-    results = {"u": u_applied, "K_N": ca.vec(K_N), "q": q, "r": r}
-    results |= {"next_y_prev": y, "next_u_km1": u_applied, "next_u_km2": u1}
-    results |= {"next_u_km3": u2, "u_unsaturated": u}
-    results = {name: ca.densify(value) for name, value in results.items()}
-    return {k: symbols[k] for k in INPUT_LAYOUT}, {k: results[k] for k in OUTPUT_LAYOUT}
+    return int(N)
 
 
 def relaxed_step_function(
     plant: Plant, N: int, reading: Reading, *, packed: bool = True, stage_calls: bool = True
 ) -> ca.Function:
-    """The SX Function of one relaxed step: weights, the Riccati minimiser, saturation.
+    """The Function of one relaxed step: weights, the Riccati minimiser, saturation.
 
     packed (default): z -> out, one vector each (INPUT_LAYOUT, OUTPUT_LAYOUT), the
-    Function `CompiledPath` compiles. packed=False: the same expressions with the
-    per-argument reference layout (INPUT_NAMES) -> (u unsaturated, K_N nu x n, q, r).
+    Function `CompiledPath` compiles: with stage_calls an MX Function whose stages are
+    one fold (`_folded_step`), else one inlined SX graph. packed=False: the SX
+    expressions (stage calls inside one SX graph) with the per-argument reference layout
+    (INPUT_NAMES) -> (u unsaturated, K_N nu x n, q, r).
     """
+    N = _horizon(N)
+    if packed and stage_calls:
+        folded = _folded_step(plant, N, reading)
+        if folded is not None:
+            return folded
     symbols, results = _step_expressions(plant, N, reading, stage_calls)
     if packed:
         z, out = ca.vertcat(*symbols.values()), ca.vertcat(*results.values())
@@ -460,7 +595,7 @@ class CompiledPath:
     Attributes after construction: `so_path` (the cached library), `compiled` (True when
     this construction compiled it, False when it was loaded from the cache),
     `compile_seconds` (None when cached), `source_chars` (size of the generated C),
-    `flags` (default: `default_flags()`), `function` (the packed SX Function, for
+    `flags` (default: `default_flags()`), `function` (the packed Function, for
     reference evaluation: `function(z)` with z = `input_vector`), and `input_slices` /
     `output_slices` (the blocks of INPUT_LAYOUT / OUTPUT_LAYOUT in the two vectors).
     stage_calls=False compiles the fully inlined recursion (same results, ~4x the C; see

@@ -44,7 +44,7 @@ class Scaling:
     solvers: tuple[str, ...]
     sparse_solvers: tuple[str, ...]
     compiled_max: dict[str, int]
-    """Largest n and N for the compiled path (its generated code grows with N (n+nu)^3)."""
+    """Largest n and N for the compiled path (its generated stage grows as (n+nu)^3)."""
     timing: dict[str, int]
     source: Path
     sha256: str = ""
