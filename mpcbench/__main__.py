@@ -1,11 +1,10 @@
 """`run-study` and `python -m mpcbench`: SIGINT is blocked here, before the first import
 creates a thread (BLAS, OpenMP pools), so every thread of the process inherits the block.
 
-A Ctrl-C then can only reach the main thread, which unblocks it outside closed loops
-(mpcbench.signals.release_sigint, at the start of `main`) and holds it during them
-(`sigint_held`). Without this, a thread created at import would keep SIGINT unblocked,
-and a C solver's own handler (OSQP installs one while it solves) could take a Ctrl-C
-there, stop early and hand back an answer that the benchmark would record.
+`main` keeps it blocked for the whole command and takes a Ctrl-C at safe points
+(mpcbench.signals). Without this, a thread created at import would keep SIGINT
+unblocked, and a C solver's own handler (OSQP installs one while it solves) could take
+a Ctrl-C there, stop early and hand back an answer that the benchmark would record.
 """
 
 import signal

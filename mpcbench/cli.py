@@ -37,7 +37,7 @@ from mpcbench.run import (
     recorded_environment,
     select,
 )
-from mpcbench.signals import release_sigint
+from mpcbench.signals import raise_if_interrupted, sigint_held
 from mpcbench.store import RunStore
 from mpcbench.studyfile import kind_of, read_file
 
@@ -69,12 +69,14 @@ def main(argv: list[str] | None = None) -> int:
     args = (_report_parser() if report else _parser()).parse_args(argv[1:] if report else argv)
     _configure_logging(args)
     try:
-        release_sigint()  # blocked for every other thread by the entry point (__main__)
-        try:
-            return _report(args) if report else _main(args)
-        except InputError as exc:
-            LOG.error("error: %s", exc)
-            return EXIT_BAD_INPUT
+        # Held for the whole command: a thread a backend starts while files are planned
+        # inherits the block (mpcbench.signals); a Ctrl-C waits for the next safe point.
+        with sigint_held():
+            try:
+                return _report(args) if report else _main(args)
+            except InputError as exc:
+                LOG.error("error: %s", exc)
+                return EXIT_BAD_INPUT
     except KeyboardInterrupt:  # outside a run: loading, or writing the tables
         LOG.error(
             "interrupted; finished runs are kept in the run store, run the same command "
@@ -109,11 +111,15 @@ def _main(args: argparse.Namespace) -> int:
     paths = args.studies or [STUDIES_DIR / name for name in PAPER_STUDIES]
     stores: list[RunStore] = []
     try:
-        loaded = [_load(path) for path in paths]
+        loaded = []
+        for path in paths:
+            loaded.append(_load(path))
+            raise_if_interrupted()
         _unique_folders(args, loaded)
         plans = _selected(
             [(item, item.kind.items(item.spec, options)) for item in loaded], only, args.only
         )
+        raise_if_interrupted()
         if args.check:
             return _check(plans)
         if args.dry_run:
@@ -182,6 +188,7 @@ def _run(
         ]
         record = {"kind": _kind_name(item.kind), "spec": item.spec, "options": options}
         store.put(REPORT_RECORD, record | {"environment": environment, "entries": entries})
+        raise_if_interrupted()  # the runs are stored: a resume rewrites the folder
         out = _out_dir(args, item)
         summary = item.kind.write(item.spec, executed.results, out, options, environment)
         print(f"{name} -> {out}")

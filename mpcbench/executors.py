@@ -8,9 +8,9 @@ way, so a study started under one executor resumes under another.
 
 Timing runs stay alone. A run whose item is `exclusive` (every run of a study, suite or
 scaling file: their purpose is timing) is never timed while another run shares the
-machine: the runner sends the executor only the non-exclusive runs (a robustness
-audit's), waits until they are all back, and then runs the exclusive ones in this
-process, one at a time. Each result records the executor and how many runs executed at
+machine: the runner sends the executor only the non-exclusive runs (a sweep's), waits
+until they are all back, and then runs the exclusive ones in this process, one at a
+time. Each result records the executor and how many runs executed at
 once while it was measured (`RunResult.executor`, `RunResult.concurrency`); the
 manifest lists both per run.
 

@@ -55,7 +55,7 @@ class RunItem:
     noise_std: float | tuple[float, ...] = 0.0
     noise_seed: int = 0
     tags: tuple[tuple[str, object], ...] = ()
-    """What a kind needs to place the result (a robustness sweep, level, seed)."""
+    """What a kind needs to place the result (a sweep's grid and axis values)."""
     exclusive: bool = True
     """Its purpose is timing: it runs alone on the machine (mpcbench.executors)."""
 
@@ -388,7 +388,7 @@ def _with_type(row: dict[str, object], controller_type: str) -> dict[str, object
 @dataclass(frozen=True)
 class RunOptions:
     """`run-study --repeat/--warmup`: override the timing of every kind that times its
-    runs (study, suite, scaling); robustness reads statuses and tracking only and runs
+    runs (study, suite, scaling); a sweep reads statuses and tracking only and runs
     each loop once without warm-up."""
 
     repeat: int | None = None

@@ -1,17 +1,22 @@
 """Ctrl-C that no solver can swallow.
 
 OSQP (and any C solver with a SIGINT listener) catches Ctrl-C during a solve and
-returns early with an "interrupted" answer, which would then pass for a result. The
-runner therefore blocks SIGINT in the main thread while a run executes (`sigint_held`):
-a Ctrl-C stays pending, the solve finishes normally, and the closed loop asks
-`raise_if_interrupted` after every step, outside the timed window, which consumes the
-pending signal and raises `Interrupted`. Where signal masks do not exist (Windows) both
-are no-ops and Ctrl-C is Python's KeyboardInterrupt as usual.
+returns early with an "interrupted" answer, which would then pass for a result (through
+cvxpy it is a failed step that the fallback covers). The runner therefore blocks SIGINT
+while a run executes (`sigint_held`): a Ctrl-C stays pending, the solve finishes
+normally, and the closed loop asks `raise_if_interrupted` after every step, outside the
+timed window, which consumes the pending signal and raises `Interrupted`. Where signal
+masks do not exist (Windows) both are no-ops and Ctrl-C is Python's KeyboardInterrupt.
 
 The mask of one thread is not enough: a signal sent to the process goes to any thread
-that does not block it, and C solvers install process-wide handlers. The command-line
-entry point (mpcbench.__main__) therefore blocks SIGINT before any thread is created,
-and `release_sigint` unblocks it in the main thread only.
+that does not block it, C solvers install process-wide handlers, and a thread inherits
+the mask of the thread that creates it. Backends start threads when they are imported,
+which happens while files are planned (cvxpy does), not only during runs. The
+command-line entry point (mpcbench.__main__) therefore blocks SIGINT before any thread
+is created, and `run-study` keeps it blocked in the main thread for the whole command
+(cli.main holds it): no thread ever has it unblocked. A Ctrl-C outside a run is taken at
+the next safe point (`raise_if_interrupted`: after loading each file, after planning,
+before writing each results folder) or when the command ends.
 """
 
 from __future__ import annotations
@@ -40,14 +45,6 @@ def sigint_held() -> Iterator[None]:
     finally:
         if signal.SIGINT not in previous:
             signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-
-
-def release_sigint() -> None:
-    """Unblock SIGINT in the calling (main) thread: the entry point (mpcbench.__main__)
-    blocked it before any thread existed, so the other threads keep it blocked and a
-    Ctrl-C can only land here. A Ctrl-C pending since start-up is delivered now."""
-    if _MASKS and threading.current_thread() is threading.main_thread():
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 def raise_if_interrupted() -> None:

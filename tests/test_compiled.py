@@ -505,9 +505,7 @@ def test_generated_c_does_not_grow_with_the_horizon() -> None:
     # only by the preview's index table and the fold's levels. Before, with one call site
     # per stage, the 747's C went from 35 KB to 196 KB over the same horizons.
     plant, reading = get_plant("boeing747_lateral"), READINGS["bounded"][0]
-    sources = {
-        N: generate_source(relaxed_step_function(plant, N, reading)) for N in (10, 40, 160)
-    }
+    sources = {N: generate_source(relaxed_step_function(plant, N, reading)) for N in (10, 40, 160)}
     for source in sources.values():
         assert 1 <= source.count("= relaxed_stage(") <= 2 * STAGE_BLOCK - 1
     assert len(sources[160]) < 1.3 * len(sources[10])

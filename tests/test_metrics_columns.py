@@ -1,5 +1,5 @@
 """docs/metrics.md against what mpcbench writes: every column of metrics.csv, of the
-trajectory CSVs, of a scaling metrics.csv and of a robustness runs.csv is documented,
+trajectory CSVs, of a scaling metrics.csv and of a sweep runs.csv is documented,
 and every column documented for these tables is written, so the docs list no dead one."""
 
 from __future__ import annotations
@@ -34,12 +34,20 @@ SOLVERS = {
 (fine with Wang's book settings too), the multi-stage HPIPM and cvxpy's path."""
 HAS_CVXPY = importlib.util.find_spec("cvxpy") is not None
 
-ROBUSTNESS = f"""
-name = "robustness_cols"
-kind = "robustness"
+SWEEP = f"""
+name = "sweep_cols"
+kind = "sweep"
 study = "{STUDIES / "paper_tape.toml"}"
-relaxed = "relaxed"
-constrained = [{{ name = "alamir", solver = "quadprog" }}]
+controllers = ["relaxed", "alamir/quadprog"]
+[[grids]]
+noise_std = [0.01]
+noise_seed = [1]
+mismatch_draw = [2]
+"scenario.x0" = [[0.01, 0.0, 0.0]]
+"scenario.u0" = [[0.0, 0.0]]
+"scenario.same_instant" = [true]
+[[grids]]
+"relaxed.alpha" = [3.0]
 """
 SCALING = """
 name = "scaling_cols"
@@ -72,10 +80,14 @@ def _documented(heading: str) -> list[str]:
     return names
 
 
+PLACEHOLDERS = {"<i>": r"[1-9]\d*", "<j>": r"[1-9]\d*", "<controller>": r"[\w*-]+"}
+PLACEHOLDERS["<setting>"] = r"\w+"
+"""`<i>` and `<j>` stand for an index from 1, `<controller>.<setting>` for a sweep axis."""
+
+
 def _matches(name: str, column: str) -> bool:
-    """`<i>` and `<j>` stand for an index from 1."""
-    parts = re.split(r"(<[ij]>)", name)
-    pattern = "".join(r"[1-9]\d*" if p in ("<i>", "<j>") else re.escape(p) for p in parts)
+    parts = re.split(r"(<i>|<j>|<controller>|<setting>)", name)
+    pattern = "".join(PLACEHOLDERS.get(p, re.escape(p)) for p in parts)
     return re.fullmatch(pattern, column) is not None
 
 
@@ -136,8 +148,8 @@ def test_every_study_column_is_documented_and_every_metrics_column_written(
     assert problems == {}
 
 
-def test_scaling_and_robustness_columns_are_documented_and_written(tmp_path: Path) -> None:
-    (tmp_path / "r.toml").write_text(ROBUSTNESS)
+def test_scaling_and_sweep_columns_are_documented_and_written(tmp_path: Path) -> None:
+    (tmp_path / "r.toml").write_text(SWEEP)
     (tmp_path / "s.toml").write_text(SCALING)
     argv = [str(tmp_path / "r.toml"), str(tmp_path / "s.toml"), "--results-dir", str(tmp_path)]
     assert main([*argv, "--quiet"]) == 0
@@ -145,11 +157,11 @@ def test_scaling_and_robustness_columns_are_documented_and_written(tmp_path: Pat
     scaling = list(pd.read_csv(tmp_path / "scaling_cols" / "metrics.csv", nrows=0).columns)
     own = _documented("Scaling")
     problems = _problems("scaling", scaling, own + _documented("`metrics.csv`"), own)
-    runs = list(pd.read_csv(tmp_path / "robustness_cols" / "runs.csv", nrows=0).columns)
-    names = _documented("Robustness")
+    runs = list(pd.read_csv(tmp_path / "sweep_cols" / "runs.csv", nrows=0).columns)
+    names = _documented("Sweep")
     problems |= _problems("runs.csv", runs, names, names)
     assert problems == {}
-    for folder in ("scaling_cols", "robustness_cols"):  # every table titled, with its CSV
+    for folder in ("scaling_cols", "sweep_cols"):  # every table titled, with its CSV
         lines = (tmp_path / folder / "summary.md").read_text().splitlines()
         titles = [line for line in lines if line.startswith("### ")]
         links = [line.split("(")[1].rstrip(")") for line in lines if line.startswith("CSV: [")]

@@ -142,6 +142,9 @@ def test_sigkill_at_a_random_run_then_resume_equals_an_uninterrupted_run(tmp_pat
     pd.testing.assert_frame_equal(_non_timing(after), _non_timing(whole))
 
 
+# Loading casadi's qpOASES plugin starts a thread. That happens while the study is
+# planned (its backends checked), before any run, and that thread must block SIGINT too.
+SOLVERS = '["osqp", "qpoases"]'
 LONG_SOLVE = f"""
 name = "long_solve"
 plant = "tape_transport"
@@ -155,7 +158,7 @@ type = "alamir"
 N = 10
 q = [10.0, 100.0]
 r = [1.0, 1.0]
-solvers = ["osqp"]
+solvers = {SOLVERS}
 [controllers.solver_options.osqp]   # no termination check: every solve is max_iter long
 eps_abs = 1e-300
 eps_rel = 0.0
@@ -191,7 +194,7 @@ def test_sigint_during_a_long_osqp_solve_keeps_finished_runs_and_exits_130(
     assert process.returncode == 130, stderr
     assert unblocked == [], f"threads with SIGINT unblocked during a run: {unblocked}"
     assert _stored(tmp_path, "long_solve") == 1
-    assert "interrupted: 1 of 2 runs" in stderr and "run the same command again" in stderr
+    assert "interrupted: 1 of 3 runs" in stderr and "run the same command again" in stderr
     assert "Traceback" not in stderr
     assert not (tmp_path / "long_solve" / "metrics.csv").exists()
 
@@ -352,17 +355,19 @@ STUDIES = Path(__file__).resolve().parent.parent / "studies"
 @pytest.mark.parametrize(
     ("text", "expected"),
     [
-        ("[sweeps.alpha]\nfactor = [2.0]\n", r"sweeps\.alpha: expected keys among \['factors'\]"),
-        ("[sweeps.N]\nvalues = [500]\n", r"controller relaxed\.N: .*maximum"),
-        ("[sweeps.noise]\nstd = [-0.1]\n", r"sweeps\.noise\.std: expected non-negative"),
+        ('"relaxed.alpah" = [2.0]', r"grids\[1\]\.relaxed\.alpah: no swept controller has"),
+        ('"*.N" = [500]', r"controller relaxed\.N: .*maximum"),
+        ("noise_std = [-0.1]", r"grids\[1\]\.noise_std: expected non-negative numbers"),
+        ("mismatch_draw = [1.5]", r"grids\[1\]\.mismatch_draw: expected non-negative int"),
+        ('"scenario.same_instant" = ["yes"]', r"same_instant: expected true or false"),
     ],
-    ids=["misspelt-key", "horizon-too-long", "negative-noise"],
+    ids=["misspelt-setting", "horizon-too-long", "negative-noise", "draw", "same-instant"],
 )
 def test_robustness_sweeps_are_checked_before_running(tmp_path, capsys, text, expected) -> None:
     path = tmp_path / "robust.toml"
     path.write_text(
-        f'name = "r"\nkind = "robustness"\nstudy = "{STUDIES / "paper_tape.toml"}"\n'
-        f'constrained = [{{name = "alamir", solver = "quadprog"}}]\n{text}'
+        f'name = "r"\nkind = "sweep"\nstudy = "{STUDIES / "paper_tape.toml"}"\n'
+        f'controllers = ["relaxed", "alamir/quadprog"]\n[[grids]]\n{text}\n'
     )
     assert main([str(path), "--results-dir", str(tmp_path)]) == 2
     err = capsys.readouterr().err

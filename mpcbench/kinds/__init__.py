@@ -17,12 +17,11 @@ from __future__ import annotations
 
 from types import ModuleType
 
-from mpcbench.kinds import robustness, scaling, study, suite, sweep
+from mpcbench.kinds import scaling, study, suite, sweep
 
 KINDS: dict[str, ModuleType] = {
     "study": study,
     "suite": suite,
-    "robustness": robustness,
     "scaling": scaling,
     "sweep": sweep,
 }

@@ -1,6 +1,7 @@
-"""A sweep: grid axes over controller settings, the scenario's initial state, noise seeds
-and model-mismatch draws, on a base study; the product of each grid's axes expands into
-run items (docs/studies.md, "Sweeps").
+"""A sweep: grid axes over controller settings, the scenario's initial state and bound
+timing, measurement noise and model-mismatch draws, on a base study; the product of each
+grid's axes expands into run items (docs/studies.md, "Sweeps"). The robustness audits
+(studies/robustness_*.toml) are sweeps.
 
     name = "sweep_jet"
     kind = "sweep"
@@ -18,16 +19,17 @@ run items (docs/studies.md, "Sweeps").
     "relaxed.alpha" = [2.0, 5.0]             # <controller>.<setting>, or *.<setting>
     "*.N" = [5, 20]
 
-Axes: `noise_std` (as robustness files: state i gets std x its largest steady-state
-magnitude), `noise_seed`, `mismatch_draw` (the seed of a mismatched simulated plant,
-mpcbench.kinds.robustness.mismatched_plant), `scenario.x0`, `scenario.u0` (vectors), and
+Axes: `noise_std` (state i gets std x its largest steady-state magnitude, `state_scale`),
+`noise_seed`, `mismatch_draw` (the seed of a mismatched simulated plant,
+`mismatched_plant`), `scenario.x0`, `scenario.u0` (vectors), `scenario.same_instant`
+(true: every bound change moved to the nearest reference change, `same_instant`), and
 `<controller>.<setting>` for any setting the controller's type accepts, `N` included. A
 controller runs in a grid only if every controller axis of the grid applies to it, so
 a grid over `relaxed.alpha` does not repeat the baselines. Sweep runs are not timing
 runs: they may share the machine (`--executor local`, `--executor dask`).
 
 runs.csv has one row per run: the grid, every axis (empty where a grid does not have
-it), and the robustness columns (status, bounded, within bounds, violations, IAE, and
+it), and the outcome columns (status, bounded, within bounds, violations, IAE, and
 the tracking cost relative to the first constrained controller on the same case).
 """
 
@@ -44,15 +46,16 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from mpcbench import plants
 from mpcbench.controllers.types import TYPES, ControllerSpec
 from mpcbench.errors import InputError
 from mpcbench.formatting import fmt, strict_json
-from mpcbench.kinds.robustness import UNTIMED, mismatched_plant, outcome, state_scale
+from mpcbench.model import Plant
 from mpcbench.output.atomic import write_atomically
 from mpcbench.output.tables import Table
 from mpcbench.run import RunItem, RunOptions, RunResult, recorded_environment
 from mpcbench.scenario import Scenario
-from mpcbench.studyfile import Study, check_name, load_study
+from mpcbench.studyfile import Study, Timing, check_name, load_study
 
 FIELDS = {
     "name",
@@ -65,8 +68,91 @@ FIELDS = {
     "nominal",
     "grids",
 }
-CASE_AXES = ("noise_std", "noise_seed", "mismatch_draw", "scenario.x0", "scenario.u0")
+CASE_AXES = (
+    "noise_std",
+    "noise_seed",
+    "mismatch_draw",
+    "scenario.x0",
+    "scenario.u0",
+    "scenario.same_instant",
+)
 """Axes that apply to every controller of a case."""
+
+
+UNTIMED = Timing(warmup_steps=0, repeat=1)
+"""Sweep runs read statuses and tracking, not times: no warm-up, one record."""
+
+
+def mismatched_plant(plant: Plant, size: float, seed: int) -> Plant:
+    """The simulated plant of a mismatch draw. A bundled plant (with declared physical
+    parameters: the tape's K, D, r1, ..., the 747's stability derivatives) gets each
+    parameter scaled by an independent factor in [1 - size, 1 + size]; a plant given
+    by its matrices only gets every Ac, Bc entry scaled so. Then zero-order hold again."""
+    rng = np.random.default_rng(seed)
+    if plants.has_parameters(plant):
+        scaled = {k: v * rng.uniform(1 - size, 1 + size) for k, v in plant.parameters.items()}
+        return replace(plants.with_parameters(plant, scaled), name=f"{plant.name}-mismatch{seed}")
+    if plant.Ac is None or plant.Bc is None or plant.Cc is None:
+        raise InputError(f"sweep.mismatch_draw: plant {plant.name} has no continuous model")
+    Ac = plant.Ac * rng.uniform(1 - size, 1 + size, plant.Ac.shape)
+    Bc = plant.Bc * rng.uniform(1 - size, 1 + size, plant.Bc.shape)
+    labels = {
+        f"{kind}_{what}": getattr(plant, f"{kind}_{what}")
+        for kind in ("state", "input", "output")
+        for what in ("names", "units")
+    }
+    return Plant.from_continuous(
+        f"{plant.name}-mismatch{seed}", Ac, Bc, plant.Cc, plant.Ts, **labels
+    )
+
+
+def same_instant(scenario: Scenario) -> Scenario:
+    """Every bound change moved to the nearest reference change (earlier on a tie)."""
+    ref_steps = [0] + [
+        k
+        for k in range(1, scenario.steps)
+        if np.any(scenario.reference[k] != scenario.reference[k - 1])
+    ]
+    bounds = [scenario.ymin, scenario.ymax, scenario.umin, scenario.umax]
+    changes = [k for k in range(1, scenario.steps) if any(np.any(b[k] != b[k - 1]) for b in bounds)]
+    moved = {k: min(ref_steps, key=lambda r: (abs(r - k), r)) for k in changes}
+    source = np.zeros(len(scenario.ymin), dtype=int)  # which original step's bounds apply
+    starts = sorted([(0, 0)] + [(moved[k], k) for k in changes])
+    for start, original in starts:
+        source[start:] = original
+    new = [b[source] for b in bounds]
+    return replace(
+        scenario,
+        name=f"{scenario.name}-same-instant",
+        ymin=new[0],
+        ymax=new[1],
+        umin=new[2],
+        umax=new[3],
+    )
+
+
+def state_scale(plant: Plant, scenario: Scenario) -> np.ndarray:
+    """Per-state magnitude: the largest |x_i| over the steady states of the references."""
+    states = [plant.steady_state(w)[0] for w in np.unique(scenario.reference, axis=0)]
+    scale = np.max(np.abs(states), axis=0)
+    return np.where(scale > 0, scale, 1.0)
+
+
+def outcome(result: RunResult) -> dict[str, object]:
+    """A run's columns in runs.csv: who, its status, whether it stayed bounded (every
+    step done with a finite law) and within bounds, its violations and IAE."""
+    m = result.row
+    return {
+        "controller": result.controller.name,
+        "solver": m["solver"],
+        "status": m["status"],
+        "steps": m["steps"],
+        "bounded": m["status"] in ("ok", "violated"),
+        "within_bounds": m["status"] == "ok",
+        "max_viol_y": m.get("max_viol_y", math.nan),
+        "max_viol_u": m.get("max_viol_u", math.nan),
+        **{k: v for k, v in m.items() if k.startswith("iae_y")},
+    }
 
 
 @dataclass(frozen=True)
@@ -166,12 +252,33 @@ def _grid(
                 )
             if not any(_accepts(spec, field) for spec in controllers if target in ("*", spec.name)):
                 raise InputError(f"{where}.{axis}: no swept controller has a setting {field!r}")
-        if axis in ("scenario.x0", "scenario.u0"):
-            size = study.plant.n if axis.endswith("x0") else study.plant.nu
-            if not all(isinstance(v, list) and len(v) == size for v in values):
-                raise InputError(f"{where}.{axis}: expected vectors of {size} numbers")
+        expected = _case_values_expected(axis, values, study.plant)
+        if expected:
+            raise InputError(f"{where}.{axis}: expected {expected}")
         grid[axis] = tuple(values)
     return grid
+
+
+def _case_values_expected(axis: str, values: list[Any], plant: Plant) -> str | None:
+    """What a case axis takes when `values` are not that, else None."""
+
+    def number(v: object) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+    def count(v: object) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+    if axis == "noise_std" and not all(number(v) and v >= 0 for v in values):
+        return f"non-negative numbers, got {values!r}"
+    if axis in ("noise_seed", "mismatch_draw") and not all(count(v) for v in values):
+        return f"non-negative integers, got {values!r}"
+    if axis == "scenario.same_instant" and not all(isinstance(v, bool) for v in values):
+        return f"true or false values, got {values!r}"
+    if axis in ("scenario.x0", "scenario.u0"):
+        size = plant.n if axis.endswith("x0") else plant.nu
+        if not all(isinstance(v, list) and len(v) == size and all(map(number, v)) for v in values):
+            return f"vectors of {size} numbers"
+    return None
 
 
 def _accepts(spec: ControllerSpec, field: str) -> bool:
@@ -220,7 +327,9 @@ def items(spec: Sweep, options: RunOptions) -> list[RunItem]:
     plant = spec.study.plant
     out = []
     for case in cases(spec):
-        scenario = spec.scenario
+        scenario = (
+            same_instant(spec.scenario) if case.get("scenario.same_instant") else spec.scenario
+        )
         for field in ("x0", "u0"):
             if f"scenario.{field}" in case:
                 scenario = replace(
@@ -276,12 +385,13 @@ def _cell(value: Any) -> Any:
 
 def _relative_costs(spec: Sweep, frame: pd.DataFrame, axes: list[str]) -> pd.Series:
     """Mean over outputs of IAE / IAE of the first constrained controller on the same
-    case (its case axes equal); the nominal baseline where it did not run in that grid."""
+    case (its case axes and `*.` axes equal: at the same N in a grid over `*.N`); the
+    nominal baseline where it did not run in that grid."""
     base = next((c.name for c in spec.controllers if TYPES[c.type].per_backend), None)
     iae = [c for c in frame.columns if c.startswith("iae_y")]
     if base is None or not iae:
         return pd.Series(math.nan, index=frame.index)
-    case = [a for a in axes if a in CASE_AXES]
+    case = [a for a in axes if a in CASE_AXES or a.startswith("*.")]
     ref = frame[frame["controller"] == base]
     nominal = ref[ref["grid"] == 0]
 
