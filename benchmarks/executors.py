@@ -5,7 +5,8 @@
 
 Both runs recompute everything (`--rerun`) into temporary folders, and their runs.csv
 must be equal (the executors give the same answers). Prints the two wall times, the
-ratio local / serial, the CPU count and the BLAS settings of the environment.
+ratio local / serial, the CPU count, the BLAS settings of the environment and the BLAS
+threads of the serial process and of each local worker.
 """
 
 from __future__ import annotations
@@ -18,6 +19,11 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy  # noqa: F401  (loads the BLAS that threadpoolctl reports)
+import threadpoolctl
+
+from mpcbench.executors import blas_threads_per_worker
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -45,7 +51,10 @@ def main() -> int:
             shallow=False,
         )
     blas = {k: os.environ.get(k) for k in ("OPENBLAS_CORETYPE", "OPENBLAS_NUM_THREADS")}
+    threads = [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
     print(f"study {args.study.name}, {os.cpu_count()} CPUs, BLAS env {blas}")
+    per_worker = blas_threads_per_worker(args.workers)
+    print(f"BLAS threads: serial {threads}, per local worker {per_worker}")
     print(f"serial              {serial:8.1f} s")
     print(f"local, {args.workers} workers    {local:8.1f} s")
     print(f"ratio local/serial  {local / serial:8.2f}  (target <= 0.65)")

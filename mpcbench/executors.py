@@ -31,6 +31,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+import threadpoolctl
+
 from mpcbench.errors import InputError
 
 EXECUTORS = {
@@ -102,14 +104,33 @@ class Executor:
 START_METHOD = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
 
 
+def blas_threads_per_worker(workers: int) -> int:
+    """BLAS and OpenMP threads a local worker may use: the CPUs shared out, at least 1.
+
+    An idle OpenBLAS thread spins for a while after each call: with the default of one
+    thread per CPU in every worker, the workers' spinning threads take the CPUs the
+    other workers compute on (on 2 CPUs the 201-run sweep_jet went from 0.78 x to
+    0.52 x the serial execution time with 1 thread per worker). The problems of a sweep
+    are far below the sizes where BLAS splits work across threads."""
+    return max(1, (os.cpu_count() or 1) // workers)
+
+
+def _limit_threads(threads: int) -> None:
+    """Pool initializer: at most `threads` BLAS/OpenMP threads in this worker."""
+    threadpoolctl.threadpool_limits(limits=threads)
+
+
 class LocalPool:
-    """multiprocessing's pool (START_METHOD): `terminate()` really stops a worker mid-run."""
+    """multiprocessing's pool (START_METHOD): `terminate()` really stops a worker mid-run.
+    Each worker gets `blas_threads_per_worker` BLAS threads."""
 
     name = "local"
 
     def __init__(self, workers: int) -> None:
         self.workers = workers
-        self._pool = multiprocessing.get_context(START_METHOD).Pool(workers)
+        self.blas_threads = blas_threads_per_worker(workers)
+        context = multiprocessing.get_context(START_METHOD)
+        self._pool = context.Pool(workers, _limit_threads, (self.blas_threads,))
 
     def submit(self, task: Task, item: Any) -> Any:
         return self._pool.apply_async(task, (item,))
@@ -134,7 +155,9 @@ class LocalPool:
 
 class DaskPool:
     """A Dask distributed client: an existing scheduler, or a LocalCluster of `workers`
-    single-threaded worker processes started (and stopped) here."""
+    single-threaded worker processes started (and stopped) here. Dask's nanny starts
+    each worker with OMP_NUM_THREADS = OPENBLAS_NUM_THREADS = MKL_NUM_THREADS = 1 (its
+    `distributed.nanny.pre-spawn-environ` default), as `LocalPool` limits its own."""
 
     name = "dask"
 

@@ -17,8 +17,10 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+import threadpoolctl
 
 from mpcbench.cli import main
+from mpcbench.executors import LocalPool
 
 STUDY = """
 name = "tiny"
@@ -212,3 +214,23 @@ def test_dry_run_lists_every_run_with_its_key_and_runs_nothing(
     capsys.readouterr()
     assert main([str(sweep), "--results-dir", str(tmp_path), "--dry-run"]) == 0
     assert all(" stored " in line for line in capsys.readouterr().out.splitlines()[1:])
+
+
+def _blas_threads(_: object) -> list[int]:
+    """The thread counts of the BLAS libraries loaded in this process."""
+    return [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
+
+
+def test_local_workers_share_out_the_blas_threads() -> None:
+    # An idle OpenBLAS thread spins: K workers with a thread per CPU each would take the
+    # CPUs from each other. Each worker gets cpu_count // K threads (at least 1); the
+    # runner's own process keeps its threads for the timing runs.
+    before = _blas_threads(None)
+    pool = LocalPool(2)
+    try:
+        limits = pool.result(pool.submit(_blas_threads, None))
+    finally:
+        pool.close(cancel=False)
+    expected = max(1, (os.cpu_count() or 1) // 2)
+    assert limits and all(n == expected for n in limits), limits
+    assert _blas_threads(None) == before
