@@ -67,6 +67,20 @@ class AlamirSettings:
         }
 
 
+def condensed_closed_loop(plant: Plant, settings: AlamirSettings) -> np.ndarray:
+    """A - B K_N of the condensed problem without its constraints, in numpy: with
+    J = ||CPhi x + CPsi u - w||^2_Q + ||D u - [u_p; 0]||^2_R, setting dJ/du = 0 gives
+    u = -H^-1 (CPsi' Q CPhi x + ...), H = CPsi' Q CPsi + D' R D, so K_N is the first nu
+    rows of H^-1 CPsi' Q CPhi. The same K_N as `alamir_condensed`'s (which AD gives),
+    without building the condensed QP: the sparse formulation needs only this."""
+    N, nu = settings.N, plant.nu
+    pr = prediction_matrices(plant, N)
+    Q, R = np.tile(settings.q, N), np.tile(settings.r, N)
+    H = pr.CPsi.T @ (Q[:, None] * pr.CPsi) + pr.D.T @ (R[:, None] * pr.D)
+    K_N = np.linalg.solve(H, pr.CPsi.T @ (Q[:, None] * pr.CPhi))[:nu]
+    return plant.A - plant.B @ K_N
+
+
 def alamir_condensed(plant: Plant, settings: AlamirSettings) -> QPFormulation:
     N, nu, nr = settings.N, plant.nu, plant.nr
     pr = prediction_matrices(plant, N)

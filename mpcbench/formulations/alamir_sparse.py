@@ -30,13 +30,13 @@ last stage may not have inputs). Stage inputs are [u_i] or [u_i; s_{i+1}].
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from mpcbench.errors import InputError
-from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
+from mpcbench.formulations.alamir import AlamirSettings, condensed_closed_loop
 from mpcbench.formulations.qp import QPFormulation, Stages, export_qp, parameter_symbols
 from mpcbench.model import Plant
 
@@ -186,6 +186,6 @@ def alamir_sparse(plant: Plant, settings: AlamirSettings) -> QPFormulation:
         incremental=False,
         # the unconstrained law is the condensed one's: same problem, same K_N (the slacks
         # do not move it: no cost couples them with u)
-        closed_loop=alamir_condensed(plant, replace(settings, soft_outputs=False)).closed_loop,
+        closed_loop=condensed_closed_loop(plant, settings),
         settings={"formulation": name, **settings.as_dict()},
     )
