@@ -276,20 +276,41 @@ def summary_markdown(spec: Scaling, frame: pd.DataFrame, tables: list[Table]) ->
         "",
     ]
     failed = frame[frame["status"] != "ok"]
-    lines += tables[0].markdown() + [f"Runs not 'ok': {len(failed)} of {len(frame)}.", ""]
+    lines += tables[0].markdown() + [
+        f"Runs not 'ok': {len(failed)} of {len(frame)}; the growth exponents leave them out, "
+        "the tables and the figure show their step times.",
+        "",
+    ]
+    lines += [
+        f"- {row['controller']} / {row['solver']}, n = {row['n']}, nu = {row['nu']}, "
+        f"N = {row['N']}: {row['status']}"
+        for _, row in failed.iterrows()
+    ]
+    lines += [""] if len(failed) else []
     for table in tables[1:]:
         lines += table.markdown()
     return "\n".join(lines).rstrip() + "\n"
 
 
 def scaling_figure(frame: pd.DataFrame, path: Path) -> None:
-    """Log-log step time against N, one panel per (n, nu)."""
+    """Log-log step time against N, one panel per (n, nu); one colour per method (20
+    before they repeat), the relaxed law's paths dashed with square markers."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     groups = list(frame.groupby(["n", "nu"], sort=True))
+    methods = sorted(set(zip(frame["controller"], frame["solver"], strict=True)))
+    colours = plt.get_cmap("tab20").colors
+    style = {
+        method: {
+            "color": colours[i % len(colours)],
+            "linestyle": "--" if method[0] == "relaxed" else "-",
+            "marker": "s" if method[0] == "relaxed" else "o",
+        }
+        for i, method in enumerate(methods)
+    }
     cols = min(3, len(groups))
     rows = math.ceil(len(groups) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
@@ -299,9 +320,9 @@ def scaling_figure(frame: pd.DataFrame, path: Path) -> None:
             ax.loglog(
                 line["N"],
                 line["step_us_median"],
-                marker="o",
                 ms=3,
                 label=f"{controller} / {solver}",
+                **style[(controller, solver)],
             )
         ax.set_title(f"n = {n}, nu = nr = {nu}", fontsize=9)
         ax.set_xlabel("N")
