@@ -95,8 +95,12 @@ def test_audit_rows_and_costs(tmp_path: Path) -> None:
     # The baseline against itself, on the same case: at the same N in the *.N grid.
     assert np.allclose(baseline["relative_cost"], 1.0)
     table = pd.read_csv(tmp_path / "robustness_tape" / "tables" / "sweep.csv")
-    row = table[(table["axes"] == "mismatch_draw") & (table["controller"] == "relaxed")]
+    row = table[(table["axes"] == "mismatch_draw = 0, 1") & (table["controller"] == "relaxed")]
     assert row["runs"].tolist() == [2]
+    labels = set(table["axes"])
+    assert "relaxed.alpha = 1.85, 2.77, 5.55, 7.4" in labels  # 2.775 is 2.77499...: 2.77
+    assert "noise_std = 0.001, 0.01, 0.03 x noise_seed = 0" in labels
+    assert "scenario.same_instant = true" in labels
 
 
 def test_same_instant_axis_runs_the_moved_scenario(tmp_path: Path) -> None:

@@ -408,10 +408,23 @@ def _relative_costs(spec: Sweep, frame: pd.DataFrame, axes: list[str]) -> pd.Ser
     return frame.apply(cost, axis=1)
 
 
+def grid_label(grid: dict[str, tuple[Any, ...]]) -> str:
+    """`axis = v1, v2 x axis = ...`: each axis with its values (vectors in brackets)."""
+
+    def value(v: Any) -> str:
+        if isinstance(v, list | tuple):
+            return "[" + " ".join(fmt(x) for x in v) + "]"
+        return str(v).lower() if isinstance(v, bool) else fmt(v) if isinstance(v, float) else str(v)
+
+    return " x ".join(
+        f"{axis} = {', '.join(value(v) for v in values)}" for axis, values in grid.items()
+    )
+
+
 def sweep_table(spec: Sweep, frame: pd.DataFrame) -> Table:
     records, cells = [], []
     for (grid, controller), rows in frame.groupby(["grid", "controller"], sort=True):
-        axes = "nominal" if grid == 0 else ", ".join(spec.grids[int(grid) - 1])
+        axes = "nominal" if grid == 0 else grid_label(spec.grids[int(grid) - 1])
         cost = rows["relative_cost"].dropna()
         counts = Counter(rows["status"])
         record = {
