@@ -25,6 +25,7 @@ of the step's cost (its whole u~, unsaturated) would break a bound over the hori
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -171,6 +172,8 @@ class RelaxedMPC(TwoPhaseStep):
             return StepResult(u, "law-failed", q=q, r=r, message=message, diagnostics=diagnostics)
         plan = self._dense.plan(q, r, x, u_before, w_tilde)
         plan_y, plan_u = self._plan_check.crossings(x, plan, bounds)
+        if not np.all(np.isfinite(plan)):  # H overflowed: no plan to check
+            plan_y = plan_u = math.nan
         diagnostics |= {"plan_breaks_y": float(plan_y), "plan_breaks_u": float(plan_u)}
         self._u_applied = u
         return StepResult(u, answer.status, K_N=K_N, q=q, r=r, diagnostics=diagnostics)

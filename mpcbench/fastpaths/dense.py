@@ -98,12 +98,13 @@ class DensePath:
         return self.plan(q, r, x, u_prev, w_tilde)[: self.nu], "ill-conditioned"
 
     def gain(self, q: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """K_N = Pi_1 H^-1 F1 (eq. 23), by least squares when Cholesky fails."""
+        """K_N = Pi_1 H^-1 F1 (eq. 23), by least squares when Cholesky fails (NaN when H
+        or F1 overflowed, `least_squares`)."""
         H, F1 = self.hessian(q, r)
         try:
             solution = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), F1)
         except (np.linalg.LinAlgError, ValueError):
-            solution = scipy.linalg.lstsq(H, F1, check_finite=False)[0]
+            solution = least_squares(H, F1)
         return solution[: self.nu]
 
     def plan(
@@ -115,6 +116,19 @@ class DensePath:
         w_tilde: np.ndarray,
     ) -> np.ndarray:
         """The whole minimiser u~ (N * nu) of eq. 14 by a robust least-squares solve: the
-        benchmark's activity check, and `solve`'s answer when Cholesky fails."""
+        benchmark's activity check, and `solve`'s answer when Cholesky fails (NaN when H
+        or f overflowed, `least_squares`)."""
         H, f = self._H(q, r), self.gradient(q, r, x, u_prev, w_tilde)
-        return -scipy.linalg.lstsq(H, f, check_finite=False)[0]
+        return -least_squares(H, f)
+
+
+def least_squares(H: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """H^+ b by LAPACK's least squares, or NaN when H or b has a non-finite entry.
+
+    Finite weights near 1e308 (q = exp(sigma c) on its way to inf) overflow H to inf, and
+    LAPACK's SVD-based solver then hangs or fails to converge: with x+ = 0.5 x + u, N = 3,
+    q = exp(709), r = 100 it did not return in 15 s. No finite minimiser is representable
+    there, so the answer is NaN, which the law's checks treat as a law failure."""
+    if not (np.isfinite(H).all() and np.isfinite(b).all()):
+        return np.full(np.shape(b), np.nan)
+    return scipy.linalg.lstsq(H, b, check_finite=False)[0]
