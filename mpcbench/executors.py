@@ -128,9 +128,9 @@ class LocalPool:
 
     def __init__(self, workers: int) -> None:
         self.workers = workers
-        self.blas_threads = blas_threads_per_worker(workers)
         context = multiprocessing.get_context(START_METHOD)
-        self._pool = context.Pool(workers, _limit_threads, (self.blas_threads,))
+        threads = blas_threads_per_worker(workers)
+        self._pool = context.Pool(workers, _limit_threads, (threads,))
 
     def submit(self, task: Task, item: Any) -> Any:
         return self._pool.apply_async(task, (item,))

@@ -11,7 +11,8 @@ masks do not exist (Windows) both are no-ops and Ctrl-C is Python's KeyboardInte
 The mask of one thread is not enough: a signal sent to the process goes to any thread
 that does not block it, C solvers install process-wide handlers, and a thread inherits
 the mask of the thread that creates it. Backends start threads when they are imported,
-which happens while files are planned (cvxpy does), not only during runs. The
+which happens while files are planned (casadi's qpOASES plugin starts one when a
+study's backends are checked), not only during runs. The
 command-line entry point (mpcbench.__main__) therefore blocks SIGINT before any thread
 is created, and `run-study` keeps it blocked in the main thread for the whole command
 (cli.main holds it): no thread ever has it unblocked. A Ctrl-C outside a run is taken at

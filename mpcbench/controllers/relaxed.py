@@ -171,9 +171,11 @@ class RelaxedMPC(TwoPhaseStep):
             self._path.set_last_input(u)
             return StepResult(u, "law-failed", q=q, r=r, message=message, diagnostics=diagnostics)
         plan = self._dense.plan(q, r, x, u_before, w_tilde)
-        plan_y, plan_u = self._plan_check.crossings(x, plan, bounds)
-        if not np.all(np.isfinite(plan)):  # H overflowed: no plan to check
-            plan_y = plan_u = math.nan
+        plan_y, plan_u = (
+            self._plan_check.crossings(x, plan, bounds)
+            if np.all(np.isfinite(plan))
+            else (math.nan, math.nan)  # H overflowed: no plan to check
+        )
         diagnostics |= {"plan_breaks_y": float(plan_y), "plan_breaks_u": float(plan_u)}
         self._u_applied = u
         return StepResult(u, answer.status, K_N=K_N, q=q, r=r, diagnostics=diagnostics)

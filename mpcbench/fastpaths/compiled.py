@@ -279,8 +279,12 @@ def _accumulator(P: tuple[ca.SX, ...], r: ca.SX, q: ca.SX) -> ca.SX:
     return ca.vertcat(ca.triu(Pxx).nz[:], Pxu.nz[:], ca.triu(Puu).nz[:], px, pu, r, q)
 
 
-def _accumulated_P(acc: ca.SX, n: int, nu: int) -> tuple[tuple[ca.SX, ...], int]:
-    """The five blocks of P from the head of a packed accumulator, and where r starts.
+def _accumulator_size(n: int, nu: int, nr: int) -> int:
+    return n * (n + 1) // 2 + n * nu + nu * (nu + 1) // 2 + n + 2 * nu + nr
+
+
+def _unpacked(acc: ca.SX, n: int, nu: int) -> tuple[tuple[ca.SX, ...], ca.SX, ca.SX]:
+    """(P, r, q) from a packed accumulator (`_accumulator`).
 
     Pxx and Puu are rebuilt as `_symmetric` builds them (the lower triangle a copy of
     the upper one), so the values are those that were packed."""
@@ -295,7 +299,8 @@ def _accumulated_P(acc: ca.SX, n: int, nu: int) -> tuple[tuple[ca.SX, ...], int]
             blocks.append(ca.reshape(acc[start : start + rows * cols], rows, cols))
             start += rows * cols
     blocks += [acc[start : start + n], acc[start + n : start + n + nu]]
-    return tuple(blocks), start + n + nu
+    start += n + nu
+    return tuple(blocks), acc[start : start + nu], acc[start + nu :]
 
 
 def _output_weights(C: ca.DM, q: ca.SX) -> tuple[ca.SX, ca.SX]:
@@ -313,11 +318,9 @@ def _stage_function(A: ca.DM, B: ca.DM, C: ca.DM) -> ca.Function:
     less than carrying them), so that `_chained` can chain it. P is dense and q, r
     have no constant entry, so a call runs the operations the inlined stage would on a
     dense P with no constant entry; the caller only calls it there."""
-    n, nu = B.shape
-    nr = C.shape[0]
-    acc = ca.SX.sym("acc", n * (n + 1) // 2 + n * nu + nu * (nu + 1) // 2 + n + 2 * nu + nr)
-    P, start = _accumulated_P(acc, n, nu)
-    r, q, w_j = acc[start : start + nu], acc[start + nu :], ca.SX.sym("w", nr)
+    (n, nu), nr = B.shape, C.shape[0]
+    acc, w_j = ca.SX.sym("acc", _accumulator_size(n, nu, nr)), ca.SX.sym("w", nr)
+    P, r, q = _unpacked(acc, n, nu)
     nxt = _update_stage(A, B, P, ca.diag(r), *_output_weights(C, q), w_j)
     acc_next = _accumulator(tuple(ca.densify(M) for M in nxt), r, q)
     return ca.Function(
@@ -332,8 +335,11 @@ def _is_symbolic(M: ca.SX) -> bool:
 
 @dataclass(frozen=True)
 class _Start:
-    """The step's symbols, its weights and the stage Function (None: every stage inlined)."""
+    """The plant's matrices as CasADi constants, the step's symbols, its weights and the
+    stage Function (None: every stage inlined)."""
 
+    A: ca.DM
+    B: ca.DM
     symbols: dict[str, ca.SX]
     y: ca.SX
     q: ca.SX
@@ -355,16 +361,15 @@ def _start(plant: Plant, N: int, reading: Reading, stage_calls: bool) -> _Start:
     symbols = {"x": x, "w_tilde": w_tilde, "ymin": ymin, "ymax": ymax, "umin": umin}
     symbols |= {"umax": umax, "y_prev": y_prev, "u_km1": u1, "u_km2": u2, "u_km3": u3}
     symbols["alpha"] = alpha
-    C = ca.sparsify(ca.DM(plant.C))
+    A, B, C = (ca.sparsify(ca.DM(M)) for M in (plant.A, plant.B, plant.C))
     y = C @ x
     weights = weights_function(nr, nu, reading)
     q, r = weights(y, y_prev, u1, u2, u3, w_tilde[:nr], ymin, ymax, umin, umax, alpha)
     CtQ, CtQC = _output_weights(C, q)
     stage = None
     if stage_calls and N > 2 and q.is_dense() and r.is_dense() and _is_symbolic(ca.vertcat(q, r)):
-        A, B = (ca.sparsify(ca.DM(M)) for M in (plant.A, plant.B))
         stage = _stage_function(A, B, C)
-    return _Start({k: symbols[k] for k in INPUT_LAYOUT}, y, q, r, CtQ, CtQC, stage)
+    return _Start(A, B, {k: symbols[k] for k in INPUT_LAYOUT}, y, q, r, CtQ, CtQC, stage)
 
 
 def _w(start: _Start, nr: int, i: int) -> ca.SX:
@@ -375,26 +380,21 @@ def _w(start: _Start, nr: int, i: int) -> ca.SX:
 def _inlined_stages(plant: Plant, N: int, start: _Start) -> tuple[tuple[ca.SX, ...], int]:
     """P after the stages N - 1, N - 2, ... that are inlined, and the stage j it stops at:
     the first one the stage Function can run (P dense, no constant entry), 0 when none."""
-    A, B = (ca.sparsify(ca.DM(M)) for M in (plant.A, plant.B))
     n, nu, nr = plant.n, plant.nu, plant.nr
     R = ca.diag(start.r)
     P = (start.CtQC, ca.SX(n, nu), ca.SX(nu, nu), -start.CtQ @ _w(start, nr, N), ca.SX(nu, 1))
     for j in reversed(range(1, N)):
         if start.stage is not None and all(M.is_dense() and _is_symbolic(M) for M in P):
             return P, j
-        P = _update_stage(A, B, P, R, start.CtQ, start.CtQC, _w(start, nr, j))
+        P = _update_stage(start.A, start.B, P, R, start.CtQ, start.CtQC, _w(start, nr, j))
     return P, 0
 
 
-def _results(
-    plant: Plant, start: _Start, P: tuple[ca.SX, ...], q: ca.SX, r: ca.SX
-) -> dict[str, ca.SX]:
+def _results(start: _Start, P: tuple[ca.SX, ...], q: ca.SX, r: ca.SX) -> dict[str, ca.SX]:
     """Stage 0 (the first move) from P_1, and the results (OUTPUT_LAYOUT) before
     saturation."""
-    A, B = (ca.sparsify(ca.DM(M)) for M in (plant.A, plant.B))
-    symbols = start.symbols
-    x, u1, u2 = symbols["x"], symbols["u_km1"], symbols["u_km2"]
-    L, inv_diag, Zx, Zu, zg = _factor_stage(A, B, *P, ca.diag(r))
+    x, u1, u2 = (start.symbols[k] for k in ("x", "u_km1", "u_km2"))
+    L, inv_diag, Zx, Zu, zg = _factor_stage(start.A, start.B, *P, ca.diag(r))
     u = -_backward(L, inv_diag, Zx @ x + Zu @ u1 + zg)
     K_N = _backward(L, inv_diag, Zx)  # M^-1 Gx = Pi_1 H^-1 F1
     results = {"u": u, "K_N": ca.vec(K_N), "q": q, "r": r}
@@ -437,8 +437,8 @@ def _step_expressions(
         acc = _accumulator(P, start.r, start.q)
         for i in reversed(range(1, j + 1)):
             acc = start.stage(acc, _w(start, nr, i))
-        P = _accumulated_P(acc, plant.n, plant.nu)[0]
-    results = _results(plant, start, P, start.q, start.r)
+        P = _unpacked(acc, plant.n, plant.nu)[0]
+    results = _results(start, P, start.q, start.r)
     return start.symbols, _saturated(results, start.symbols, reading)
 
 
@@ -461,9 +461,8 @@ def _folded_step(plant: Plant, N: int, reading: Reading) -> ca.Function | None:
     acc0 = _accumulator(P, start.r, start.q)
     head = ca.Function("relaxed_head", [z_sx], [acc0], {"never_inline": True})
     acc = ca.SX.sym("acc", acc0.shape[0])
-    P_final, P_size = _accumulated_P(acc, n, nu)
-    r, q = acc[P_size : P_size + nu], acc[P_size + nu :]
-    results = _saturated(_results(plant, start, P_final, q, r), start.symbols, reading)
+    P_final, r, q = _unpacked(acc, n, nu)
+    results = _saturated(_results(start, P_final, q, r), start.symbols, reading)
     tail = ca.Function(
         "relaxed_tail", [z_sx, acc], [ca.vertcat(*results.values())], {"never_inline": True}
     )
@@ -488,7 +487,7 @@ def _chained(stage: ca.Function, acc: ca.MX, W: ca.MX) -> ca.MX:
     a fold keeps every intermediate result (one per iteration) in the work vector, so
     folding single stages would touch J accumulators per step; blocks touch J / 8."""
     J = W.shape[1]
-    full, rest = divmod(J, STAGE_BLOCK)
+    full = J // STAGE_BLOCK
     if full:
         acc_s = ca.MX.sym("acc", stage.size_in(0))
         W_s = ca.MX.sym("W", W.shape[0], STAGE_BLOCK)
