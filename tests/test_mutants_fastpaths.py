@@ -12,18 +12,26 @@ taken on a SciPy whose LAPACK wrappers copy."""
 
 from __future__ import annotations
 
+import platform
+import re
+import shutil
+import time
 from collections.abc import Callable
+from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 from reference import eq13, eq14_first_move, random_plant
 from test_formulation import make_plant
 
-from mpcbench.errors import InputError
-from mpcbench.fastpaths import riccati
+from mpcbench.errors import CompilerUnavailable, InputError
+from mpcbench.fastpaths import compiled, riccati
 from mpcbench.fastpaths.dense import DensePath
 from mpcbench.fastpaths.riccati import RiccatiPath
+from mpcbench.formulations.relaxed import READINGS
 from mpcbench.model import Plant
+from mpcbench.plants import get_plant
 
 PLANT = make_plant(np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]))  # x+ = 0.5 x + u
 
@@ -253,3 +261,170 @@ def test_weights_that_overflow_H_give_nan_not_a_lapack_call(monkeypatch) -> None
         assert np.isinf(path.hessian(q_v, r_v)[0]).any()  # the overflow the guard is for
         assert np.isnan(path.plan(q_v, r_v, zero, zero, w)).all()
         assert np.isnan(path.gain(q_v, r_v)).all()
+
+
+# -- the compiled path: its tools, structure, cache and failures ---------------------------
+
+needs_compiler = pytest.mark.skipif(
+    shutil.which("gcc") is None and shutil.which("cc") is None, reason="no C compiler"
+)
+TAPE = get_plant("tape_transport")
+BOUNDED = READINGS["bounded"][0]
+
+
+def test_default_cache_dir_is_mpcbench_cache_then_the_home_cache(monkeypatch, tmp_path) -> None:
+    monkeypatch.setenv("MPCBENCH_CACHE", str(tmp_path / "root"))
+    assert compiled.default_cache_dir() == tmp_path / "root" / "compiled"
+    monkeypatch.delenv("MPCBENCH_CACHE")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert compiled.default_cache_dir() == tmp_path / "home" / ".cache" / "mpcbench" / "compiled"
+
+
+def test_cpu_flags_come_from_the_flags_line(tmp_path) -> None:
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx\nbugs\t\t: spectre_v1\n")
+    assert compiled._cpu_has("avx", str(cpuinfo)) and compiled._cpu_has("fpu", str(cpuinfo))
+    assert not compiled._cpu_has("avx2", str(cpuinfo))
+    assert not compiled._cpu_has("spectre_v1", str(cpuinfo))  # another line's words
+    cpuinfo.write_text("processor\t: 0\n")  # no flags line (not an x86 Linux)
+    assert not compiled._cpu_has("avx", str(cpuinfo))
+    assert not compiled._cpu_has("avx", str(tmp_path / "missing"))
+
+
+@pytest.mark.skipif(
+    platform.machine() != "x86_64" or not Path("/proc/cpuinfo").is_file(),
+    reason="Linux x86-64 only",
+)
+def test_cpu_flags_of_this_linux_x86_host() -> None:
+    assert compiled._cpu_has("fpu")  # every x86-64 CPU lists it
+
+
+def fake_compilers(directory: Path, *names: str) -> None:
+    directory.mkdir(exist_ok=True)
+    for name in names:
+        (directory / name).write_text("#!/bin/sh\nexit 0\n")
+        (directory / name).chmod(0o755)
+
+
+def test_find_compiler_takes_cc_then_gcc_then_cc(monkeypatch, tmp_path) -> None:
+    bin_dir = tmp_path / "bin"
+    fake_compilers(bin_dir, "gcc", "cc", "mycc")
+    monkeypatch.setenv("PATH", str(bin_dir))
+    monkeypatch.setenv("CC", "  mycc -O1 -g ")
+    assert compiled.find_compiler() == [str(bin_dir / "mycc"), "-O1", "-g"]
+    monkeypatch.delenv("CC")
+    assert compiled.find_compiler() == [str(bin_dir / "gcc")]
+    (bin_dir / "gcc").unlink()
+    assert compiled.find_compiler() == [str(bin_dir / "cc")]
+    (bin_dir / "cc").unlink()
+    with pytest.raises(CompilerUnavailable) as raised:
+        compiled.find_compiler()
+    assert str(raised.value) == "compiled fast path: no C compiler found (set CC, or install gcc)"
+
+
+@pytest.mark.parametrize("N", [0, 2.5, "3"])
+def test_the_compiled_horizon_must_be_a_positive_integer(N: object) -> None:
+    with pytest.raises(InputError) as raised:
+        compiled.relaxed_step_function(TAPE, N, BOUNDED)  # type: ignore[arg-type]
+    assert str(raised.value) == f"horizon N: expected a positive integer, got {N!r}"
+    assert compiled.relaxed_step_function(TAPE, np.int64(1), BOUNDED).is_a("SXFunction")
+
+
+def test_stages_become_calls_from_three_stages_on() -> None:
+    # N = 2: the stages are inlined (one SX graph); N = 3: the stage is a Function the
+    # packed step (an MX Function) calls; unpacked, the SX graph keeps the calls (39.5 KB
+    # of C for the tape at N = 20, against 129 KB inlined)
+    assert compiled.relaxed_step_function(TAPE, 2, BOUNDED).is_a("SXFunction")
+    assert compiled.relaxed_step_function(TAPE, 3, BOUNDED).is_a("MXFunction")
+    packed = compiled.generate_source(compiled.relaxed_step_function(TAPE, 20, BOUNDED))
+    assert packed.count("= relaxed_stage(") >= 1
+    sizes = {
+        calls: len(
+            compiled.generate_source(
+                compiled.relaxed_step_function(TAPE, 20, BOUNDED, packed=False, stage_calls=calls)
+            )
+        )
+        for calls in (True, False)
+    }
+    assert sizes[True] < 0.5 * sizes[False], sizes
+
+
+def test_cache_key_holds_the_flags() -> None:
+    source = compiled.generate_source(compiled.relaxed_step_function(TAPE, 3, BOUNDED))
+    keys = {compiled.cache_key(TAPE, 3, BOUNDED, source, flags) for flags in [("-O2",), ("-O3",)]}
+    assert len(keys) == 2
+
+
+@needs_compiler
+def test_compiled_path_defaults_flags_and_compile_time(tmp_path) -> None:
+    start = time.perf_counter()
+    path = compiled.CompiledPath(TAPE, 10, BOUNDED, tmp_path)
+    elapsed = time.perf_counter() - start
+    assert path.function.is_a("MXFunction")  # stage calls by default
+    assert path.flags == compiled.default_flags()
+    assert path.compiled and 0 < path.compile_seconds < elapsed
+    other = compiled.CompiledPath(TAPE, 10, BOUNDED, tmp_path, flags=("-O1",))
+    assert other.flags == ("-O1",) and other.compiled and other.so_path != path.so_path
+
+
+def learn_library_name(tmp_path: Path) -> tuple[compiled.CompiledPath, Path]:
+    """A compiled path in one folder, and where the same step's library goes in a fresh
+    folder: a library loaded once stays loaded under its path, so another one put there
+    would not be read."""
+    path = compiled.CompiledPath(TAPE, 3, BOUNDED, tmp_path / "first")
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    return path, fresh / path.so_path.name
+
+
+@needs_compiler
+def test_a_cached_file_that_does_not_load_is_one_line(tmp_path) -> None:
+    _, so_path = learn_library_name(tmp_path)
+    so_path.write_bytes(b"not a shared library")
+    with pytest.raises(RuntimeError) as casadi_error:
+        ca.external(compiled.FUNCTION_NAME, str(so_path))
+    first = str(casadi_error.value).strip().splitlines()[0]
+    with pytest.raises(CompilerUnavailable) as raised:
+        compiled.CompiledPath(TAPE, 3, BOUNDED, so_path.parent)
+    assert str(raised.value) == f"compiled fast path: cannot load {so_path}: {first}"
+
+
+@needs_compiler
+def test_a_cached_library_of_another_layout_is_refused(tmp_path) -> None:
+    # the same packed input, fewer outputs: the library is not this step's
+    path, so_path = learn_library_name(tmp_path)
+    z = ca.SX.sym("z", path.input_vector.size)
+    other = ca.Function(compiled.FUNCTION_NAME, [z], [z[:3]], ["z"], ["out"])
+    compiled.compile_shared(compiled.generate_source(other), so_path, path.flags)
+    with pytest.raises(CompilerUnavailable) as raised:
+        compiled.CompiledPath(TAPE, 3, BOUNDED, so_path.parent)
+    assert str(raised.value) == f"compiled fast path: {so_path} has unexpected layout"
+
+
+SOURCE = "double twice(double x) { return 2 * x; }\n"
+
+
+@needs_compiler
+def test_compile_shared_makes_the_folders_and_leaves_only_the_library(tmp_path) -> None:
+    target = tmp_path / "a" / "b" / "twice.so"
+    compiled.compile_shared(SOURCE, target, ("-O1",))
+    assert [p.name for p in target.parent.iterdir()] == ["twice.so"]
+
+
+@needs_compiler
+def test_compile_shared_names_the_first_error_line(tmp_path) -> None:
+    with pytest.raises(CompilerUnavailable) as raised:
+        compiled.compile_shared("this is not C\n", tmp_path / "bad.so", ())
+    message = str(raised.value)
+    assert re.match(r"compiled fast path: /\S+ failed: /\S+\.c:1:\d+: error", message), message
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_compiler_that_writes_nothing_is_a_failed_build(monkeypatch, tmp_path) -> None:
+    fake_compilers(tmp_path / "bin", "silent-cc")  # exits 0, writes no library
+    monkeypatch.setenv("CC", str(tmp_path / "bin" / "silent-cc"))
+    with pytest.raises(CompilerUnavailable) as raised:
+        compiled.compile_shared(SOURCE, tmp_path / "out" / "twice.so", ())
+    assert str(raised.value) == (
+        f"compiled fast path: {tmp_path / 'bin' / 'silent-cc'} failed: exit status 0"
+    )

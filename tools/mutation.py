@@ -5,7 +5,9 @@
 mutmut writes a `mutants/` folder next to the code it mutates and imports the mutated
 package from there, so it runs in a copy: the work tree's files (tracked, and untracked
 ones git does not ignore) are synced into DIR (default: mpcbench-mutation in the system's
-temporary folder), keeping mtimes so that mutmut regenerates only the files that changed.
+temporary folder). A file whose content differs is copied with a fresh mtime, so that mutmut
+(which compares mtimes) regenerates its mutants even when they were made later than the
+work tree's file, from an edit in the scratch copy; unchanged files are left alone.
 The configuration is `[tool.mutmut]` in pyproject.toml.
 
 With GROUPs (see GROUPS), every mutant of those modules is run again; with none, the
@@ -55,8 +57,8 @@ DETECTED = {"killed", "timeout", "segfault", "caught by type check"}
 
 
 def sync_tree(scratch: Path) -> None:
-    """Make scratch hold the work tree's files (copies with their mtimes), and only those,
-    outside mutmut's own mutants/ and the compiled-path cache."""
+    """Make scratch hold the work tree's files, and only those (outside mutmut's own
+    mutants/ and the compiled-path cache); a changed file is copied with a fresh mtime."""
     listed = subprocess.run(
         ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
         cwd=ROOT,
@@ -70,7 +72,7 @@ def sync_tree(scratch: Path) -> None:
         if target.is_file() and filecmp.cmp(source, target, shallow=False):
             continue
         target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(source, target)
+        shutil.copy(source, target)  # mtime now: newer than any mutants made from it
     for path in scratch.rglob("*"):
         relative = path.relative_to(scratch).as_posix()
         if relative.split("/")[0] in ("mutants", "cache") or not path.is_file():

@@ -27,8 +27,11 @@ cached parameter-to-data map. Solvers (`SOLVERS`):
   with the system C compiler), cached under the compiled relaxed path's cache root
   (`fastpaths.compiled.default_cache_dir()`) by a hash of the plant, the settings, the
   source of the formulation and of the generation step, the compiler and the package
-  versions (`cvxpygen_key`); each step is `problem.solve(method="CPG", **settings)`, the
-  generated `cpg_solve`, registered on the problem.
+  versions (`cvxpygen_key`); each step is `problem.solve(method=<package>, **settings)`,
+  the generated `cpg_solve` registered under the generated package's name
+  (`cpg_<key>`): cvxpy keeps solve methods in one table for all problems, so the
+  cvxpygen manual's single name "CPG" would let the last solver registered (say the
+  747's) answer another plant's steps.
 
 A solver is "installed" (`missing_solvers`, `solver_status`) when cvxpy imports and lists
 it among `cvxpy.installed_solvers()`; "cvxpygen" also needs the cvxpygen package, pip,
@@ -551,7 +554,9 @@ def _complete(target: Path) -> bool:
     return (target / "cpg_solver.py").is_file() and any(target.glob("cpg_module*.so"))
 
 
-def _generate_and_compile(plant: Plant, settings: AlamirSettings, root: Path, package: str) -> None:
+def _generate_and_compile(
+    plant: Plant, settings: AlamirSettings, root: Path, package: str
+) -> None:  # pragma: no mutate block (a C build per mutant: docs/testing.md)
     """cvxpygen's code in a temporary folder beside the target, its extension built there
     with pip (what cvxpygen's own `wrapper=True` runs, without its chdir), then the folder
     renamed into place; a concurrent build of the same key leaves one of the two. The
@@ -603,17 +608,25 @@ def _generate_and_compile(plant: Plant, settings: AlamirSettings, root: Path, pa
 
 def _load(target: Path, package: str) -> ModuleType:
     """The generated `cpg_solver` module, its package loaded from `target` (no sys.path
-    change: the package's __path__ finds cpg_solver.py and the compiled cpg_module)."""
-    if package not in sys.modules:
-        spec = importlib.util.spec_from_file_location(
-            package, target / "__init__.py", submodule_search_locations=[str(target)]
-        )
-        if spec is None or spec.loader is None:
-            raise ImportError(f"no package at {target}")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[package] = module
-        spec.loader.exec_module(module)
-    return importlib.import_module(f"{package}.cpg_solver")
+    change: the package's __path__ finds cpg_solver.py and the compiled cpg_module). A
+    load that fails leaves no half-loaded package in sys.modules, so a rebuilt one loads."""
+    fresh = package not in sys.modules
+    try:
+        if fresh:
+            spec = importlib.util.spec_from_file_location(
+                package, target / "__init__.py", submodule_search_locations=[str(target)]
+            )
+            if spec is None or spec.loader is None:
+                raise ImportError(f"no package at {target}")
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[package] = module
+            spec.loader.exec_module(module)
+        return importlib.import_module(f"{package}.cpg_solver")
+    except BaseException:
+        if fresh:
+            for name in (package, f"{package}.cpg_solver"):
+                sys.modules.pop(name, None)
+        raise
 
 
 # -- the controller -------------------------------------------------------------------------
@@ -649,7 +662,7 @@ class CvxpyMPC(TwoPhaseStep):
         if solver == "cvxpygen":
             self.generated = generated_solver(plant, settings, cache_dir)
             self._solve_args: dict[str, object] = {
-                "method": "CPG",
+                "method": self.generated.directory.name,
                 "warm_start": warm_start,
                 **self.options,
             }
@@ -699,7 +712,7 @@ class CvxpyMPC(TwoPhaseStep):
         self.mpc = build_problem(self.plant, self.settings)
         set_parameters(self.mpc, np.asarray(x0, dtype=float), self._u_prev, w_tilde, bounds)
         if self.generated is not None:
-            self.mpc.problem.register_solve("CPG", self.generated.solve)
+            self.mpc.problem.register_solve(self.generated.directory.name, self.generated.solve)
         else:
             self.mpc.problem.get_problem_data(
                 solver=SOLVERS[self.solver].cvxpy_name,
@@ -794,13 +807,14 @@ class CvxpyMPC(TwoPhaseStep):
             **self.options,
         }
         if self.generated is not None:
+            method = self.generated.directory.name
             solver |= {
                 "generator": "cvxpygen",
                 "generator_version": _version("cvxpygen"),
                 "generated_code": str(self.generated.directory),
                 "compiled_here": self.generated.compiled,
                 "compile_s": self.generated.compile_s,
-                "solve_call": 'problem.solve(method="CPG", **settings)',
+                "solve_call": f'problem.solve(method="{method}", **settings)',
             }
         else:
             solver["solve_call"] = "problem.solve(solver=..., warm_start=..., **settings)"

@@ -129,10 +129,11 @@ def default_flags() -> tuple[str, ...]:
     return DEFAULT_FLAGS
 
 
-def _cpu_has(flag: str) -> bool:
+def _cpu_has(flag: str, cpuinfo: str = "/proc/cpuinfo") -> bool:
+    """Whether the first `flags` line of Linux's cpuinfo lists `flag` (False without one)."""
     try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            for line in cpuinfo:
+        with open(cpuinfo) as lines:
+            for line in lines:
                 if line.startswith("flags"):
                     return flag in line.split(":", 1)[1].split()
     except OSError:
@@ -317,7 +318,9 @@ def _stage_function(A: ca.DM, B: ca.DM, C: ca.DM) -> ca.Function:
     and q pass through (C'Q and C'QC are formed again from q in each stage, which costs
     less than carrying them), so that `_chained` can chain it. P is dense and q, r
     have no constant entry, so a call runs the operations the inlined stage would on a
-    dense P with no constant entry; the caller only calls it there."""
+    dense P with no constant entry; the caller only calls it there. never_inline keeps
+    it a call inside an SX graph (`_step_expressions`), which would otherwise inline it;
+    the MX Functions of `_folded_step` never inline the Functions they call."""
     (n, nu), nr = B.shape, C.shape[0]
     acc, w_j = ca.SX.sym("acc", _accumulator_size(n, nu, nr)), ca.SX.sym("w", nr)
     P, r, q = _unpacked(acc, n, nu)
@@ -459,13 +462,11 @@ def _folded_step(plant: Plant, N: int, reading: Reading) -> ca.Function | None:
     n, nu, nr = plant.n, plant.nu, plant.nr
     z_sx = ca.vertcat(*start.symbols.values())
     acc0 = _accumulator(P, start.r, start.q)
-    head = ca.Function("relaxed_head", [z_sx], [acc0], {"never_inline": True})
+    head = ca.Function("relaxed_head", [z_sx], [acc0])
     acc = ca.SX.sym("acc", acc0.shape[0])
     P_final, r, q = _unpacked(acc, n, nu)
     results = _saturated(_results(start, P_final, q, r), start.symbols, reading)
-    tail = ca.Function(
-        "relaxed_tail", [z_sx, acc], [ca.vertcat(*results.values())], {"never_inline": True}
-    )
+    tail = ca.Function("relaxed_tail", [z_sx, acc], [ca.vertcat(*results.values())])
     assert start.stage is not None
     z = ca.MX.sym("z", z_sx.shape[0])
     w_block = block_slices(block_sizes(plant, N)[0])["w_tilde"]
@@ -494,7 +495,7 @@ def _chained(stage: ca.Function, acc: ca.MX, W: ca.MX) -> ca.MX:
         out = acc_s
         for i in range(STAGE_BLOCK):
             out = stage(out, W_s[:, i])
-        block = ca.Function("relaxed_stages", [acc_s, W_s], [out], {"never_inline": True})
+        block = ca.Function("relaxed_stages", [acc_s, W_s], [out])
         acc = block.fold(full)(acc, W[:, : full * STAGE_BLOCK])
     for i in range(full * STAGE_BLOCK, J):
         acc = stage(acc, W[:, i])
