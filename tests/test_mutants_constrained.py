@@ -344,10 +344,15 @@ def test_constrained_check_messages_name_the_controller() -> None:
     assert _message(spec(warm_start="yes")) == (
         f"{label}.warm_start: expected true or false, got 'yes'"
     )
-    # a TypeError from a wrongly typed value: 'big' < 0 in AlamirSettings.checked
     assert _message(spec(slack_l1="big")) == (
-        f"{label}.alamir: a value has the wrong type or form "
-        "('<' not supported between instances of 'str' and 'int')"
+        f"{label}.slack_l1: expected a finite number, got 'big'"
+    )
+    assert _message(spec(solver_options=3)) == (
+        f"{label}.solver_options: expected a table of options per solver, got 3"
+    )
+    # a TypeError from a wrongly typed value: options 3 for quadprog, read as a table
+    assert _message(spec(solver_options={"quadprog": 3})) == (
+        f"{label}.alamir: a value has the wrong type or form ('int' object is not iterable)"
     )
     # a message without the 'controller.' prefix gets the label in front
     assert _message(spec(solver_options={"quadprog": {"tol": 1.0}})) == (

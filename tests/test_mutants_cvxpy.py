@@ -792,7 +792,7 @@ def cvxpygen_or_skip() -> None:
         pytest.skip(f"cvxpygen cannot run here: {why}")
 
 
-def test_cvxpygen_controller_steps_as_clarabel_and_says_what_it_ran() -> None:
+def test_cvxpygen_controller_steps_as_clarabel_and_says_what_it_ran(monkeypatch) -> None:
     # The tape study's controller (the build tests/test_cvxpy_mpc.py makes as well, cached
     # under the compiled path's cache) against plain cvxpy with Clarabel at the first step
     # of fig2: the generated OSQP stops at eps 1e-8 without polishing.
@@ -810,10 +810,14 @@ def test_cvxpygen_controller_steps_as_clarabel_and_says_what_it_ran() -> None:
     for solver in ("cvxpygen", "clarabel"):
         c = ControllerSpec(spec.name, spec.type, spec.settings, solver).build(plant)
         assert isinstance(c, CvxpyMPC)
+        if c.generated is not None:  # registered by reset, not left over from another test
+            table = cp.Problem.REGISTERED_SOLVE_METHODS
+            monkeypatch.delitem(table, c.generated.directory.name, raising=False)
         c.reset(scenario.x0, scenario.u0, data[1], data[2])
         steps[solver] = (c, c.step(*data))
     c, result = steps["cvxpygen"]
     assert result.status == "ok" and c.compilation_s is None and c.setup_s > 0
+    assert c.problem.status == "solved"  # the generated OSQP's own word (cvxpy's: optimal)
     np.testing.assert_allclose(result.u, steps["clarabel"][1].u, atol=1e-5)
     method = c.generated.directory.name  # one solve method per generated solver
     assert cp.Problem.REGISTERED_SOLVE_METHODS[method] is c.generated.solve
@@ -845,6 +849,15 @@ def test_cvxpygen_builds_into_an_empty_cache(tmp_path, no_generated_solvers) -> 
     assert generated.compiled and 0 < generated.compile_s < elapsed
     assert {key: generated} == cvxpy_mpc._LOADED
     assert [p.name for p in tmp_path.iterdir()] == [generated.directory.name]  # no leftovers
+
+
+def test_the_controller_takes_its_cvxpygen_build_from_the_cache_it_is_given(
+    tmp_path, no_generated_solvers
+) -> None:
+    settings = scalar(2)
+    _, target = place_generated(tmp_path, settings, "def cpg_solve(p): return 5\n")
+    c = CvxpyMPC(PLANT, settings, "cvxpygen", cache_dir=tmp_path)
+    assert c.generated is not None and c.generated.directory == target
 
 
 def test_the_default_cache_is_the_compiled_paths(

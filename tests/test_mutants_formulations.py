@@ -132,6 +132,25 @@ def test_alamir_slack_weights(soft: dict[str, float], refused: bool) -> None:
     assert str(raised.value) == "controller.slack_l1 >= 0 and controller.slack_l2 > 0 expected"
 
 
+@pytest.mark.parametrize(
+    ("soft", "message"),
+    [
+        ({"slack_l2": float("nan")}, "controller.slack_l2: expected a finite number, got nan"),
+        ({"slack_l1": float("inf")}, "controller.slack_l1: expected a finite number, got inf"),
+        ({"slack_l1": "1e4"}, "controller.slack_l1: expected a finite number, got '1e4'"),
+        ({"slack_l2": True}, "controller.slack_l2: expected a finite number, got True"),
+        ({"soft_outputs": "yes"}, "controller.soft_outputs: expected true or false, got 'yes'"),
+    ],
+)
+def test_alamir_soft_settings_are_checked_before_use(soft: dict[str, object], message: str) -> None:
+    # a NaN or infinite slack weight would put NaN or inf into H; text would raise a
+    # TypeError at the comparison
+    with pytest.raises(InputError) as raised:
+        AlamirSettings.checked(PLANT, 2, [1], [1], **soft)
+    assert str(raised.value) == message
+    assert AlamirSettings.checked(PLANT, 2, [1], [1], slack_l1=3, slack_l2=2).slack_l1 == 3
+
+
 def test_alamir_condensed_plan_layout_and_settings() -> None:
     # N = 2, nu = 1: z = [u(k); u(k+1)], the moves at offsets 0 and 1.
     settings = AlamirSettings.checked(PLANT, 2, [3], [4])

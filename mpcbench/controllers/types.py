@@ -217,13 +217,22 @@ def _formulation_settings(spec: ControllerSpec, plant: Plant) -> AlamirSettings 
     return AlamirSettings.checked(plant, N, q, r, **{k: s[k] for k in SOFT_FIELDS if k in s})
 
 
+def _solver_options(spec: ControllerSpec, solver: str) -> dict[str, object]:
+    """The spec's options for `solver` from its table of tables by solver name."""
+    options = setting(spec, "solver_options")
+    if not isinstance(options, dict):
+        raise InputError(
+            f"controller.solver_options: expected a table of options per solver, got {options!r}"
+        )
+    return options.get(solver, {})
+
+
 def _backend(spec: ControllerSpec) -> solvers.Backend:
     assert spec.solver is not None, "a constrained spec names its backend"
     warm_start = setting(spec, "warm_start")
     if not isinstance(warm_start, bool):
         raise InputError(f"controller.warm_start: expected true or false, got {warm_start!r}")
-    options = setting(spec, "solver_options").get(spec.solver, {})
-    return solvers.make_backend(spec.solver, warm_start, options)
+    return solvers.make_backend(spec.solver, warm_start, _solver_options(spec, spec.solver))
 
 
 def _check_constrained(spec: ControllerSpec, plant: Plant) -> None:
@@ -259,7 +268,7 @@ def _check_cvxpy_mpc(spec: ControllerSpec, plant: Plant) -> None:
     _formulation_settings(spec, plant)
     check_policies(setting(spec, "fallback"), setting(spec, "on_inaccurate"))
     solver = check_solver(spec.solver)
-    solver_settings(solver, setting(spec, "solver_options").get(solver, {}))
+    solver_settings(solver, _solver_options(spec, solver))
 
 
 def _build_cvxpy_mpc(spec: ControllerSpec, plant: Plant) -> Controller:
@@ -274,7 +283,7 @@ def _build_cvxpy_mpc(spec: ControllerSpec, plant: Plant) -> Controller:
         warm_start=flag(spec, "warm_start"),
         fallback=setting(spec, "fallback"),
         on_inaccurate=setting(spec, "on_inaccurate"),
-        options=setting(spec, "solver_options").get(spec.solver, {}),
+        options=_solver_options(spec, spec.solver),
     )
 
 

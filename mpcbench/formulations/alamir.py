@@ -52,6 +52,18 @@ class AlamirSettings:
     def checked(cls, plant: Plant, N: int, q: object, r: object, **soft: object) -> AlamirSettings:
         q_v, r_v = diagonal_weights(plant, q, r)
         settings = cls(N, q_v, r_v, **soft)  # type: ignore[arg-type]
+        if not isinstance(settings.soft_outputs, bool):
+            raise InputError(
+                f"controller.soft_outputs: expected true or false, got {settings.soft_outputs!r}"
+            )
+        for name in ("slack_l1", "slack_l2"):
+            value = getattr(settings, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not np.isfinite(value)
+            ):
+                raise InputError(f"controller.{name}: expected a finite number, got {value!r}")
         if settings.slack_l1 < 0 or settings.slack_l2 <= 0:
             raise InputError("controller.slack_l1 >= 0 and controller.slack_l2 > 0 expected")
         return settings
