@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import control
 import numpy as np
 
 from mpcbench.errors import InputError
+
+
+def is_finite_number(value: object) -> bool:
+    """A finite int or float; true and false are not numbers here."""
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def as_matrix(value: object, field_name: str, shape: tuple[int | None, int | None]) -> np.ndarray:

@@ -812,14 +812,15 @@ def test_cvxpygen_controller_steps_as_clarabel_and_says_what_it_ran(monkeypatch)
         assert isinstance(c, CvxpyMPC)
         if c.generated is not None:  # registered by reset, not left over from another test
             table = cp.Problem.REGISTERED_SOLVE_METHODS
-            monkeypatch.delitem(table, c.generated.directory.name, raising=False)
+            monkeypatch.delitem(table, c.generated.method, raising=False)
         c.reset(scenario.x0, scenario.u0, data[1], data[2])
         steps[solver] = (c, c.step(*data))
     c, result = steps["cvxpygen"]
     assert result.status == "ok" and c.compilation_s is None and c.setup_s > 0
     assert c.problem.status == "solved"  # the generated OSQP's own word (cvxpy's: optimal)
     np.testing.assert_allclose(result.u, steps["clarabel"][1].u, atol=1e-5)
-    method = c.generated.directory.name  # one solve method per generated solver
+    method = c.generated.method  # one solve method per generated solver: cpg_<key>
+    assert method == c.generated.directory.name
     assert cp.Problem.REGISTERED_SOLVE_METHODS[method] is c.generated.solve
     assert result.diagnostics["iterations"] > 0
     solver = c.parameters()["solver"]

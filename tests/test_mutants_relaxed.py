@@ -80,6 +80,17 @@ def fake_clock(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(relaxed_module.time, "perf_counter_ns", lambda: next(ticks))
 
 
+def assert_one_call_timed_then_cleared(path, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+    """A compute between two clock readings 1000 ns apart is timed 1000 ns; reset clears it."""
+    path.reset(np.array([0.6]), np.array([0.5]), 1.0)
+    fake_clock(monkeypatch)
+    path.compute(np.array([0.6]), HALF, box(1.0, 1.0))
+    monkeypatch.undo()
+    assert path.solve_ns == 1000
+    path.reset(np.array([0.6]), np.array([0.5]), 1.0)
+    assert path.solve_ns == 0
+
+
 # --------------------------------------------------------------------------------------
 # The weights of eqs. 18-21, written from the paper and the Reading's documentation
 # --------------------------------------------------------------------------------------
@@ -459,13 +470,7 @@ def test_a_numpy_path_times_only_its_computes(name: str, monkeypatch: pytest.Mon
     with pytest.raises(AssertionError) as raised:
         path.answer()
     assert str(raised.value) == "compute() first"
-    path.reset(np.array([0.6]), np.array([0.5]), 1.0)
-    fake_clock(monkeypatch)
-    path.compute(np.array([0.6]), HALF, box(1.0, 1.0))
-    monkeypatch.undo()
-    assert path.solve_ns == 1000
-    path.reset(np.array([0.6]), np.array([0.5]), 1.0)
-    assert path.solve_ns == 0
+    assert_one_call_timed_then_cleared(path, monkeypatch)
     with pytest.raises(AssertionError):
         path.answer()
 
@@ -525,13 +530,7 @@ def test_the_compiled_path_times_only_its_calls(
     assert answer.status == "ok"
     for value in (answer.u, answer.K_N, answer.q, answer.r):
         assert value is not None and not value.any()
-    path.reset(np.array([0.6]), np.array([0.5]), 1.0)
-    fake_clock(monkeypatch)
-    path.compute(np.array([0.6]), HALF, box(1.0, 1.0))
-    monkeypatch.undo()
-    assert path.solve_ns == 1000
-    path.reset(np.array([0.6]), np.array([0.5]), 1.0)
-    assert path.solve_ns == 0
+    assert_one_call_timed_then_cleared(path, monkeypatch)
 
 
 def test_without_a_compiler_the_compiled_path_is_the_dense_one(

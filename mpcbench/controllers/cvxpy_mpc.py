@@ -515,6 +515,11 @@ class GeneratedSolver:
     compiled: bool
     compile_s: float | None
 
+    @property
+    def method(self) -> str:
+        """The cvxpy solve method it is registered as: its package's name, cpg_<key>."""
+        return self.directory.name
+
 
 _LOADED: dict[str, GeneratedSolver] = {}
 """Generated solvers loaded in this process, by cache key (an extension module loads once)."""
@@ -662,7 +667,7 @@ class CvxpyMPC(TwoPhaseStep):
         if solver == "cvxpygen":
             self.generated = generated_solver(plant, settings, cache_dir)
             self._solve_args: dict[str, object] = {
-                "method": self.generated.directory.name,
+                "method": self.generated.method,
                 "warm_start": warm_start,
                 **self.options,
             }
@@ -712,7 +717,7 @@ class CvxpyMPC(TwoPhaseStep):
         self.mpc = build_problem(self.plant, self.settings)
         set_parameters(self.mpc, np.asarray(x0, dtype=float), self._u_prev, w_tilde, bounds)
         if self.generated is not None:
-            self.mpc.problem.register_solve(self.generated.directory.name, self.generated.solve)
+            self.mpc.problem.register_solve(self.generated.method, self.generated.solve)
         else:
             self.mpc.problem.get_problem_data(
                 solver=SOLVERS[self.solver].cvxpy_name,
@@ -807,7 +812,7 @@ class CvxpyMPC(TwoPhaseStep):
             **self.options,
         }
         if self.generated is not None:
-            method = self.generated.directory.name
+            method = self.generated.method
             solver |= {
                 "generator": "cvxpygen",
                 "generator_version": _version("cvxpygen"),

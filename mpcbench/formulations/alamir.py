@@ -24,7 +24,7 @@ from mpcbench.formulations.qp import (
     tile,
     unconstrained_gain,
 )
-from mpcbench.model import Plant, diagonal_weights, prediction_matrices
+from mpcbench.model import Plant, diagonal_weights, is_finite_number, prediction_matrices
 
 
 @dataclass(frozen=True)
@@ -58,11 +58,7 @@ class AlamirSettings:
             )
         for name in ("slack_l1", "slack_l2"):
             value = getattr(settings, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, int | float)
-                or not np.isfinite(value)
-            ):
+            if not is_finite_number(value):
                 raise InputError(f"controller.{name}: expected a finite number, got {value!r}")
         if settings.slack_l1 < 0 or settings.slack_l2 <= 0:
             raise InputError("controller.slack_l1 >= 0 and controller.slack_l2 > 0 expected")

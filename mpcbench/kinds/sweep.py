@@ -50,7 +50,7 @@ from mpcbench import plants
 from mpcbench.controllers.types import TYPES, ControllerSpec
 from mpcbench.errors import InputError
 from mpcbench.formatting import fmt, strict_json
-from mpcbench.model import Plant
+from mpcbench.model import Plant, is_finite_number
 from mpcbench.output.atomic import write_atomically
 from mpcbench.output.tables import Table
 from mpcbench.run import RunItem, RunOptions, RunResult, recorded_environment
@@ -262,13 +262,10 @@ def _grid(
 def _case_values_expected(axis: str, values: list[Any], plant: Plant) -> str | None:
     """What a case axis takes when `values` are not that, else None."""
 
-    def number(v: object) -> bool:
-        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
     def count(v: object) -> bool:
         return isinstance(v, int) and not isinstance(v, bool) and v >= 0
 
-    if axis == "noise_std" and not all(number(v) and v >= 0 for v in values):
+    if axis == "noise_std" and not all(is_finite_number(v) and v >= 0 for v in values):
         return f"non-negative numbers, got {values!r}"
     if axis in ("noise_seed", "mismatch_draw") and not all(count(v) for v in values):
         return f"non-negative integers, got {values!r}"
@@ -276,7 +273,9 @@ def _case_values_expected(axis: str, values: list[Any], plant: Plant) -> str | N
         return f"true or false values, got {values!r}"
     if axis in ("scenario.x0", "scenario.u0"):
         size = plant.n if axis.endswith("x0") else plant.nu
-        if not all(isinstance(v, list) and len(v) == size and all(map(number, v)) for v in values):
+        if not all(
+            isinstance(v, list) and len(v) == size and all(map(is_finite_number, v)) for v in values
+        ):
             return f"vectors of {size} numbers"
     return None
 
