@@ -10,7 +10,8 @@ temporary folder). A file whose content differs is copied with a fresh mtime, so
 work tree's file, from an edit in the scratch copy; unchanged files are left alone.
 The configuration is `[tool.mutmut]` in pyproject.toml.
 
-With GROUPs (see GROUPS), every mutant of those modules is run again; with none, the
+With GROUPs (see GROUPS), every mutant of those modules is run again, after mutmut
+collects afresh which tests reach which function; with none, the
 whole core runs and mutmut keeps the results it already has for unchanged code. Then it
 prints, per group, the mutants killed, surviving, with no test, and the score
 killed / (total - equivalent), where the equivalent mutants are those named in the table
@@ -152,6 +153,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--scratch must be outside the repository")
     scratch.mkdir(parents=True, exist_ok=True)
     sync_tree(scratch)
+    if args.groups:
+        # mutmut re-collects which tests reach which function only for changed test
+        # files, so a new function reached from unchanged tests would get no tests
+        (scratch / "mutants" / "mutmut-stats.json").unlink(missing_ok=True)
     env = {**os.environ, **ENVIRONMENT, "MPCBENCH_CACHE": str(scratch / "cache")}
     patterns = [pattern for group in args.groups for pattern in GROUPS[group]]
     start = time.perf_counter()
