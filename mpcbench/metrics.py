@@ -366,3 +366,30 @@ def _hard_problem_feasible(
         method="highs",
     )
     return result.status == 0
+
+
+SENSITIVITY_DELTA = 1e-12
+"""The shift of every state of x0 between the two closed loops of `sensitivity`."""
+
+
+def sensitivity(nominal: Trajectory, shifted: Trajectory) -> dict[str, float]:
+    """How fast two closed loops of one law whose x0 differ by SENSITIVITY_DELTA (every
+    state) move apart: a finite-precision Lyapunov estimate of the closed loop.
+
+    sensitivity_gain: the largest separation of their inputs and outputs over the steps
+    both ran (max over k of max(|du(k)|, |dy(k)|), infinity norms) over SENSITIVITY_DELTA;
+    lyapunov_per_s: ln(sensitivity_gain) / t at the step where it is reached (NaN at
+    t = 0 or for a gain <= 1). Rounding of ~1e-16 relative in a step is amplified about as
+    much, so two numeric paths of the law that differ by ~1e-16 x gain differ by the law's
+    own sensitivity; by much more, one of them is wrong."""
+    steps = min(nominal.steps, shifted.steps)
+    du = np.abs(nominal.u[:steps] - shifted.u[:steps]).max(axis=1, initial=0.0)
+    dy = np.abs(nominal.y[:steps] - shifted.y[:steps]).max(axis=1, initial=0.0)
+    separation = np.nan_to_num(np.maximum(du, dy), nan=math.inf)
+    if steps == 0:
+        return {"sensitivity_gain": math.nan, "lyapunov_per_s": math.nan}
+    k = int(np.argmax(separation))
+    gain = float(separation[k] / SENSITIVITY_DELTA)
+    t = float(nominal.t[k])
+    rate = math.log(gain) / t if (t > 0 and 1 < gain < math.inf) else math.nan
+    return {"sensitivity_gain": gain, "lyapunov_per_s": rate}

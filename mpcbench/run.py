@@ -14,11 +14,13 @@ A kind (mpcbench.kinds) expands its spec into RunItems; `execute` runs them in o
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from hashlib import sha256
 
 import numpy as np
 
@@ -27,7 +29,13 @@ from mpcbench.controllers.types import TYPES, ControllerSpec
 from mpcbench.errors import CompilerUnavailable, InputError
 from mpcbench.executors import POLL_S, Executor, Pool
 from mpcbench.fastpaths.compiled import find_compiler
-from mpcbench.metrics import avoidable_violation_steps, repeat_timing, run_metrics
+from mpcbench.metrics import (
+    SENSITIVITY_DELTA,
+    avoidable_violation_steps,
+    repeat_timing,
+    run_metrics,
+    sensitivity,
+)
 from mpcbench.model import Plant
 from mpcbench.progress import Progress
 from mpcbench.provenance import code_hash, environment, package_versions
@@ -312,6 +320,8 @@ def run_one(item: RunItem, on_step: Callable[[int], None] | None = None) -> RunR
         row["floor_us_median"] = floor["median_ns"] / 1e3
         row["avoidable_viol_steps_y"] = avoidable_violation_steps(trajectory, controller.N)
         parameters = controller.parameters()
+        row |= arithmetic_columns(parameters)
+        row |= _sensitivity(item, noise)
         return RunResult(scenario.name, spec, row, trajectory, parameters, "", item, recorded)
     except Exception as exc:  # a failing run is recorded and the study goes on
         LOG.debug("%s", traceback.format_exc(limit=3))
@@ -319,6 +329,44 @@ def run_one(item: RunItem, on_step: Callable[[int], None] | None = None) -> RunR
 
 
 RECORDED = "%Y-%m-%dT%H:%M:%SZ"
+
+
+def _sensitivity(item: RunItem, noise: np.ndarray) -> dict[str, float]:
+    """The sensitivity columns (mpcbench.metrics.sensitivity) for a type that has an exact
+    law (ControllerType.exact_law): two untimed closed loops of it after the run."""
+    exact_law = TYPES[item.controller.type].exact_law
+    if exact_law is None:
+        return {}
+    spec, scenario = exact_law(item.controller), item.scenario
+    loops = []
+    for shift in (0.0, SENSITIVITY_DELTA):
+        shifted = replace(scenario, x0=scenario.x0 + shift)
+        with sigint_held():
+            loops.append(
+                simulate(
+                    item.plant,
+                    shifted,
+                    spec.build(item.plant),
+                    item.simulated,
+                    noise_std=noise,
+                    noise_seed=item.noise_seed,
+                )
+            )
+    return sensitivity(*loops)
+
+
+def arithmetic_columns(parameters: dict[str, object]) -> dict[str, str]:
+    """`arithmetic` and `law_key` for a law whose parameters carry a reading with an
+    arithmetic (the relaxed law), else nothing. Runs with one law_key are the same law
+    and settings, computed in another arithmetic or on another numeric path."""
+    reading = parameters.get("reading")
+    if not (isinstance(reading, dict) and "arithmetic" in reading):
+        return {}
+    law = {k: v for k, v in parameters.items() if k not in ("path", "type")}  # type: the name
+    law["reading"] = {k: v for k, v in reading.items() if k != "arithmetic"}
+    text = json.dumps(law, sort_keys=True, default=str)
+    key = sha256(text.encode()).hexdigest()[:12]
+    return {"arithmetic": str(reading["arithmetic"]), "law_key": key}
 
 
 def _error_result(item: RunItem, message: str, recorded: str) -> RunResult:

@@ -59,6 +59,8 @@ class Trajectory:
     stop_step: int | None = None
     message: str = ""
     extras: dict[str, object] = field(default_factory=dict)
+    log_q: np.ndarray | None = None
+    log_r: np.ndarray | None = None
 
     @property
     def steps(self) -> int:
@@ -115,11 +117,13 @@ def simulate(
     u_log = np.full((K, nu), np.nan)
     q_log = np.full((K, nr), np.nan)
     r_log = np.full((K, nu), np.nan)
+    log_q_log = np.full((K, nr), np.nan)
+    log_r_log = np.full((K, nu), np.nan)
     sn = np.full(K, np.nan)
     step_ns = np.zeros(K, dtype=np.int64)
     verify_ns = np.zeros(K, dtype=np.int64)
     status: list[str] = []
-    has_weights = False
+    has_weights = has_logs = False
     scale = _scale(scenario, K)
     stop_step, stop_status, message = None, "", ""
 
@@ -154,6 +158,9 @@ def simulate(
                 if result.q is not None:
                     has_weights = True
                     q_log[k], r_log[k] = result.q, result.r
+                if result.log_q is not None:
+                    has_logs = True
+                    log_q_log[k], log_r_log[k] = result.log_q, result.log_r
                 if result.stop or not np.all(np.isfinite(result.u)):
                     stop_step, stop_status = k, "law-failed"
                     message = f"step {k}: {result.message or 'non-finite input'}"
@@ -195,6 +202,8 @@ def simulate(
         status=status,
         q=q_log[rows] if has_weights else None,
         r=r_log[rows] if has_weights else None,
+        log_q=log_q_log[rows] if has_logs else None,
+        log_r=log_r_log[rows] if has_logs else None,
         total_s=total_s,
         warmup_steps=warmup_steps,
         stop_step=stop_step,

@@ -106,7 +106,49 @@ def _judge(
     for (name, solver), runs in relaxed.groupby(["controller", "solver"], sort=True):
         sentences.append(_relaxed_sentence(name, solver, runs, reference, fastest_us, nr))
         judged.append(_claims(name, solver, runs, reference, mattered, fastest_us, nr))
+    sentences += _arithmetic_sentences(relaxed, judged)
     return sentences, judged
+
+
+def _label(name: str, solver: str, runs: pd.DataFrame) -> str:
+    """`name` (`solver`), with the arithmetic the law was computed in when recorded."""
+    arithmetic = runs["arithmetic"].dropna().unique() if "arithmetic" in runs else []
+    suffix = f", {arithmetic[0]} arithmetic" if len(arithmetic) == 1 else ""
+    return f"`{name}` (`{solver}`{suffix})"
+
+
+def _arithmetic_sentences(
+    relaxed: pd.DataFrame, judged: list[tuple[str, list[tuple[str, str]]]]
+) -> list[str]:
+    """Per law computed both in exact and in double arithmetic on one path (same
+    law_key), the claims whose outcome the arithmetic changes: what is the law's and what
+    is double precision's."""
+    if not {"arithmetic", "law_key"} <= set(relaxed.columns):
+        return []
+    outcomes = {label: [_outcome(text) for _, text in claims] for label, claims in judged}
+    sentences = []
+    keys = relaxed.dropna(subset=["law_key"])
+    for (_, solver), group in keys.groupby(["law_key", "solver"], sort=True):
+        by_arithmetic = dict(tuple(group.groupby("arithmetic")))
+        if set(by_arithmetic) != {"exact", "double"}:
+            continue
+        labels = {
+            a: _label(str(g["controller"].iloc[0]), solver, g) for a, g in by_arithmetic.items()
+        }
+        exact, double = outcomes[labels["exact"]], outcomes[labels["double"]]
+        parts = [
+            f"{short} {e} in both" if e == d else f"{short} {e} in exact, {d} in double"
+            for short, e, d in zip(SHORT_CLAIMS, exact, double, strict=True)
+        ]
+        sentences.append(
+            f"The same law in exact and in double arithmetic ({labels['exact']} against "
+            f"{labels['double']}): {'; '.join(parts)}."
+        )
+    return sentences
+
+
+def _outcome(text: str) -> str:
+    return next(o for o in OUTCOMES if text.startswith(o))
 
 
 def headline(rows: pd.DataFrame, nr: int) -> str:
@@ -116,7 +158,7 @@ def headline(rows: pd.DataFrame, nr: int) -> str:
     return "; ".join(
         f"{label}: "
         + ", ".join(
-            f"{short} {next(o for o in OUTCOMES if text.startswith(o))}"
+            f"{short} {_outcome(text)}"
             for short, (_, text) in zip(SHORT_CLAIMS, claims, strict=True)
         )
         for label, claims in judged
@@ -174,7 +216,7 @@ def _relaxed_sentence(
         else "no timed window (the law failed or stopped on every scenario)"
     )
     return (
-        f"`{name}` (`{solver}`): {speed}; "
+        f"{_label(name, solver, runs)}: {speed}; "
         f"{iae_text}; output violation steps {int(runs['viol_steps_y'].sum())} "
         f"({int(runs['avoidable_viol_steps_y'].sum())} where the hard-constrained problem "
         f"was feasible), input violation steps {int(runs['viol_steps_u'].sum())}; "
@@ -218,7 +260,7 @@ def _claims(
     fastest_us: float,
     nr: int,
 ) -> tuple[str, list[tuple[str, str]]]:
-    label = f"`{name}` (`{solver}`)"
+    label = _label(name, solver, runs)
     binding = runs[runs["scenario"].isin(mattered)]
     # 1. Respects the constraints without a QP: any run that is not `ok` refutes it;
     # runs that are all `ok` confirm it only where the constraints mattered.

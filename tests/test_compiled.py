@@ -10,6 +10,7 @@ here by hand, and against the slow reference `step`.
 from __future__ import annotations
 
 import zlib
+from dataclasses import replace
 from pathlib import Path
 
 import casadi as ca
@@ -29,7 +30,12 @@ from mpcbench.fastpaths.compiled import (
     generate_source,
     relaxed_step_function,
 )
-from mpcbench.formulations.relaxed import READINGS, reading_from_spec, weights_function
+from mpcbench.formulations.relaxed import (
+    READINGS,
+    log_weights_function,
+    reading_from_spec,
+    weights_function,
+)
 from mpcbench.model import Plant, prediction_matrices
 from mpcbench.plants import get_plant
 from mpcbench.simulate import simulate
@@ -115,15 +121,19 @@ def dense_first_move(
     return u_tilde[: plant.nu], K[: plant.nu]
 
 
+@pytest.mark.parametrize("arithmetic", ["double", "exact"])
 @pytest.mark.parametrize("reading_name", READING_NAMES)
 @pytest.mark.parametrize("case", list(CASES))
 def test_compiled_step_equals_weights_and_dense_closed_form(
-    case: str, reading_name: str, cache_dir
+    case: str, reading_name: str, arithmetic: str, cache_dir
 ) -> None:
+    # Exact arithmetic: the q and r blocks hold log q and log r, the recursion runs on the
+    # weights over the largest (the same minimiser as the weights themselves).
     plant, N, alpha = CASES[case]()
-    reading = reading_from_spec(reading_name)
+    reading = replace(reading_from_spec(reading_name), arithmetic=arithmetic)
     path = CompiledPath(plant, N, reading, cache_dir)
-    weights = weights_function(plant.nr, plant.nu, reading)
+    exact = arithmetic == "exact"
+    weights = (log_weights_function if exact else weights_function)(plant.nr, plant.nu, reading)
     rng = np.random.default_rng(zlib.crc32(f"{case}/{reading_name}".encode()))
     for _ in range(5):
         p = random_point(rng, plant, N)
@@ -135,6 +145,8 @@ def test_compiled_step_equals_weights_and_dense_closed_form(
         q_ref, r_ref = (np.asarray(v).reshape(-1) for v in weights(*args))
         np.testing.assert_allclose(q, q_ref, rtol=1e-12)
         np.testing.assert_allclose(r, r_ref, rtol=1e-12)
+        if exact:
+            q_ref, r_ref = np.exp(q_ref), np.exp(r_ref)
         u_ref, K_ref = dense_first_move(plant, N, q_ref, r_ref, p["x"], p["w_tilde"], p["u_km1"])
         np.testing.assert_allclose(u, u_ref, rtol=1e-9, atol=1e-9 * np.max(np.abs(u_ref)))
         np.testing.assert_allclose(K_N, K_ref, rtol=1e-9, atol=1e-9 * np.max(np.abs(K_ref)))
@@ -301,7 +313,7 @@ def test_history_shifts_by_hand(cache_dir) -> None:
     # Three steps from rest. The history each step reads, derived by hand, is in the
     # input vector before the step and gives the weights it returns (eqs. 18-21).
     plant, N, alpha = CASES["tape_transport-N10"]()
-    reading = READINGS["bounded"][0]
+    reading = replace(READINGS["bounded"][0], arithmetic="double")  # q, r blocks: the weights
     path = CompiledPath(plant, N, reading, cache_dir)
     weights = weights_function(plant.nr, plant.nu, reading)
     rng = np.random.default_rng(11)
@@ -471,8 +483,9 @@ def test_stage_calls_are_the_inlined_maths(cache_dir) -> None:
 
 def test_a_non_finite_compiled_step_is_solved_by_the_dense_path(monkeypatch) -> None:
     # Fault injection on the real compiled library: at step 5 its input comes back NaN
-    # with finite weights (what a failed Cholesky in C gives). The step must be solved by
-    # the dense path (flagged 'ill-conditioned') and the loop must go on as if the C had
+    # with finite weights (what a failed Cholesky in C gives). The step must be solved
+    # again (exact arithmetic: by the stiff solver; double: the dense path; flagged
+    # 'ill-conditioned') and the loop must go on as if the C had
     # answered: the problem is well conditioned there, so the two answers agree, and the
     # whole closed loop equals the unfaulted compiled one. Reference: the same run
     # without the fault.

@@ -252,7 +252,7 @@ def test_compiled_step_function_K_N_and_u() -> None:
     args |= dict(ymin=-3 * np.ones(2), ymax=3 * np.ones(2), umin=-2 * np.ones(2))
     out = f(**args, umax=2 * np.ones(2), alpha=1.0)
     u, K_N, q, r = (np.asarray(out[k]) for k in ("u", "K_N", "q", "r"))
-    q, r = q.ravel(), r.ravel()
+    q, r = np.exp(q.ravel()), np.exp(r.ravel())  # exact arithmetic: log q, log r
     assert_gain(K_N, gain_rows(A2, B2, C2, N2, q, r), "compiled K_N")
     np.testing.assert_allclose(u.ravel(), plan(A2, B2, C2, N2, q, r, x, u1, w)[0], rtol=1e-8)
 

@@ -36,6 +36,7 @@ from mpcbench.studyfile import load_study
 FAMILY = {
     "relaxed": "relaxed",
     "relaxed-literal": "relaxed",
+    "relaxed-double": "relaxed",
     "unconstrained": "unconstrained",
     "alamir": "constrained",
 }
@@ -44,8 +45,8 @@ FAMILY = {
 @pytest.fixture(scope="module")
 def runs() -> dict[str, Trajectory]:
     """paper_tape's tension_floor scenario, cut to 6 s: the literal and bounded readings
-    (both law-failed there, weights reaching inf), the constant-weight MPC and Alamir on
-    one backend; by controller name."""
+    (the bounded one in double arithmetic law-failed there, weights reaching inf), the
+    constant-weight MPC and Alamir on one backend; by controller name."""
     study = load_study(STUDIES_DIR / "paper_tape.toml")
     alamir = next(c for c in study.controllers if c.name == "alamir")
     keep = [c for c in study.controllers if c.name in FAMILY and c.name != "alamir"]
@@ -113,7 +114,7 @@ def test_scenario_overlay_has_its_size(runs: dict[str, Trajectory], tmp_path: Pa
 def test_overlay_draws_overflowing_weights_and_outputs(
     runs: dict[str, Trajectory], tmp_path: Path
 ) -> None:
-    literal = runs["relaxed-literal"]
+    literal = runs["relaxed-double"]  # the bounded reading in IEEE double
     assert literal.run_status == "law-failed" and np.isinf(literal.q).any()  # real overflow
     lines = [Line("literal, blown up", "relaxed", blown_up(literal)), *lines_of(runs)]
     path = tmp_path / "overflow.png"

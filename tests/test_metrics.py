@@ -8,7 +8,14 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from mpcbench.metrics import Step, reference_steps, run_metrics, timing_stats
+from mpcbench.metrics import (
+    SENSITIVITY_DELTA,
+    Step,
+    reference_steps,
+    run_metrics,
+    sensitivity,
+    timing_stats,
+)
 from mpcbench.model import Plant
 from mpcbench.simulate import Trajectory
 from mpcbench.tolerance import VIOLATION_RTOL
@@ -411,3 +418,17 @@ def test_an_infinite_primal_residual_shows_in_its_maximum() -> None:
     traj.extras = {"primal_residual": np.array([1e-9, np.inf, np.nan]), "iterations": [3, 7, 5]}
     row = run_metrics(traj)
     assert row["primal_residual_max"] == math.inf and row["iterations_max"] == 7
+
+
+def test_sensitivity_gain_and_lyapunov_rate_by_hand() -> None:
+    # The shifted loop's input separates as 1e-12 * 2^k (k = 0..4, Ts = 0.1 s) while the
+    # outputs agree: gain 2^4 = 16 at t = 0.4 s, rate ln 16 / 0.4 = 6.93 per s.
+    k = np.arange(5)
+    nominal = make_traj(np.zeros(5), np.zeros(5), u=np.zeros(5))
+    shifted = make_traj(np.zeros(5), np.zeros(5), u=SENSITIVITY_DELTA * 2.0**k)
+    result = sensitivity(nominal, shifted)
+    assert result["sensitivity_gain"] == pytest.approx(16.0, rel=1e-12)
+    assert result["lyapunov_per_s"] == pytest.approx(math.log(16.0) / 0.4, rel=1e-12)
+    # No separation beyond the shift: gain 1, no rate.
+    same = sensitivity(nominal, make_traj(np.zeros(5), np.zeros(5), u=np.full(5, 1e-12)))
+    assert same["sensitivity_gain"] == pytest.approx(1.0) and math.isnan(same["lyapunov_per_s"])

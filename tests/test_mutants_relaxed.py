@@ -10,6 +10,7 @@ import itertools
 import logging
 import math
 import os
+from dataclasses import replace
 from decimal import Decimal
 from pathlib import Path
 
@@ -252,6 +253,7 @@ def test_relaxed_parameters_and_solver_name(path: str) -> None:
             "c_rule": "paired",
             "saturate_input": True,
             "preview": False,
+            "arithmetic": "exact",
         },
         "path": path,
         "on_law_failure": "stop",
@@ -403,7 +405,8 @@ def test_finite_weights_with_a_non_finite_input_fall_back(path: str, compiled_ca
     # response C A x = 0.5 * 0 + 1e308 times the weights overflows: u is not finite. The
     # step is 'law-failed' with 'non-finite input' and the previous input 0 is applied.
     reading = READINGS["guarded"][0]
-    law = RelaxedMPC(HIDDEN, 3, 1.0, reading, path=path)
+    # Double arithmetic: exact arithmetic solves such a step again by the stiff solver.
+    law = RelaxedMPC(HIDDEN, 3, 1.0, replace(reading, arithmetic="double"), path=path)
     law.reset(np.zeros(2), np.zeros(1))
     with np.errstate(all="ignore"):
         result = law.step(np.array([0.0, 1e308]), HALF, box(1.0, 1.0))
@@ -422,7 +425,9 @@ def test_weights_near_overflow_keep_the_recursions_answer(path: str, compiled_ca
     # square-root recursion answers, and its u and K_N stand. Reference: eq. 14 for the
     # weights divided by c (a constant factor of J leaves its minimiser).
     plant = make_plant(np.array([[0.9]]), np.array([[1.0]]), np.array([[1.0]]))
-    reading = Reading(q_form="exp-times-c", distance="guarded", guard_eps=1e-300)
+    reading = Reading(
+        q_form="exp-times-c", distance="guarded", guard_eps=1e-300, arithmetic="double"
+    )
     law = RelaxedMPC(plant, 3, 17.7, reading, path=path)
     law.reset(np.array([0.5]), np.array([1.0]))
     with np.errstate(all="ignore"):
@@ -521,9 +526,11 @@ def test_a_recursive_path_answers_its_own_gain(name: str, compiled_cache: None) 
 def test_the_compiled_path_times_only_its_calls(
     compiled_cache: None, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    # A new path has timed nothing and answers its zeroed buffers; a call is timed between
-    # two clock readings 1000 ns apart; reset clears the time.
-    path = PATHS["compiled"](ONE, 3, PAPER_LITERAL, DensePath(ONE, 3))
+    # A new path has timed nothing and answers its zeroed buffers (double arithmetic: zero
+    # weights, not zero log-weights); a call is timed between two clock readings 1000 ns
+    # apart; reset clears the time.
+    double = replace(PAPER_LITERAL, arithmetic="double")
+    path = PATHS["compiled"](ONE, 3, double, DensePath(ONE, 3))
     assert (path.name, path.solver) == ("compiled", SOLVER_NAMES["compiled"])
     assert path.solve_ns == 0
     answer = path.answer()

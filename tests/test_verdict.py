@@ -131,3 +131,30 @@ def test_without_constrained_mpc_nothing_is_said_to_have_failed() -> None:
     text = "\n".join(plant_verdict(pd.DataFrame([_relaxed("free")]), nr=1))
     assert "No constrained MPC ran, so nothing is compared with it." in text
     assert "completed without a failed step" not in text
+
+
+def test_the_same_law_in_exact_and_double_arithmetic_is_compared_claim_by_claim() -> None:
+    # One law (one law_key) in two arithmetics: exact tracks (IAE 1.05 <= 1.1) and keeps
+    # the bounds; double violates on `binding` with IAE 3. Speed refuted in both (20 us
+    # against daqp's 10 us). The labels name the arithmetic.
+    same = {"law_key": "abc", "step_us_median": 20.0}
+    exact = [
+        _relaxed(s, arithmetic="exact", iae_y1=1.05, **same) for s in ("binding", "free")
+    ]
+    double = [
+        _row("relaxed-double", "relaxed", "closed-form", "binding", arithmetic="double",
+             status="violated", iae_y1=3.0, viol_steps_y=4, **same),
+        _row("relaxed-double", "relaxed", "closed-form", "free", arithmetic="double", **same),
+    ]
+    text = "\n".join(plant_verdict(_table(exact + double), nr=1))
+    assert "- `relaxed` (`closed-form`, exact arithmetic), tracks as well" in text
+    assert "- `relaxed-double` (`closed-form`, double arithmetic), respects the" in text
+    assert (
+        "The same law in exact and in double arithmetic (`relaxed` (`closed-form`, exact "
+        "arithmetic) against `relaxed-double` (`closed-form`, double arithmetic)): "
+        "constraints confirmed in exact, refuted in double; tracking confirmed in exact, "
+        "refuted in double; speed refuted in both." in text
+    )
+    # Another law_key: no comparison.
+    other = [dict(row, law_key="xyz") for row in double]
+    assert "The same law" not in "\n".join(plant_verdict(_table(exact + other), nr=1))

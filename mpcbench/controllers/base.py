@@ -51,7 +51,9 @@ class StepResult:
     state-feedback gain of eq. 23 when the law has one; `closed_loop`, when given, is
     the matrix whose spectral radius is S_N (for laws whose state is not the plant's,
     such as Wang's augmented model). `diagnostics` are per-step numbers (iterations,
-    residuals, solve time) to log.
+    residuals, solve time) to log. `log_q`, `log_r` are the weights' natural logarithms
+    when the law has weights (exact arithmetic computes only those; q, r are then inf
+    beyond the double range).
     """
 
     u: np.ndarray
@@ -63,6 +65,8 @@ class StepResult:
     closed_loop: np.ndarray | None = None
     diagnostics: dict[str, float] = field(default_factory=dict)
     stop: bool = False
+    log_q: np.ndarray | None = None
+    log_r: np.ndarray | None = None
 
 
 class Controller(Protocol):

@@ -39,9 +39,10 @@ from mpcbench.controllers.base import (
     check_law_failure_policy,
     held_input,
 )
-from mpcbench.controllers.relaxed_paths import PATHS
+from mpcbench.controllers.relaxed_paths import PATHS, PathAnswer
 from mpcbench.errors import InputError
 from mpcbench.fastpaths.dense import DensePath
+from mpcbench.fastpaths.stiff import FAST_SPREAD, StiffSolver, scaled_weights, spread
 from mpcbench.formulations.relaxed import Reading
 from mpcbench.model import Plant, diagonal_weights
 
@@ -134,6 +135,7 @@ class RelaxedMPC(TwoPhaseStep):
         self.alpha = float(alpha)
         self.reading = reading
         self._dense = DensePath(plant, N)  # the benchmark's checks: gain, plan
+        self._stiff = StiffSolver(plant, N) if reading.arithmetic == "exact" else None
         self._plan_check = PlanCheck(plant, N)
         self._path = PATHS[path](plant, N, reading, self._dense)
         self.path, self.solver = self._path.name, self._path.solver
@@ -157,20 +159,26 @@ class RelaxedMPC(TwoPhaseStep):
         """Finite weights, input and gain, or the law-failure policy; plan activity."""
         answer = self._path.answer()
         u, K_N, q, r = answer.u, answer.K_N, answer.q, answer.r
+        logs = {"log_q": answer.log_q, "log_r": answer.log_r}
         u_before, diagnostics = self._u_applied, {"solve_us": self._path.solve_ns / 1e3}
-        weights_finite = bool(np.all(np.isfinite(q)) and np.all(np.isfinite(r)))
+        # log w < inf: w finite (double), the law defined (exact); False for NaN
+        weights_finite = bool(np.all(answer.log_q < np.inf) and np.all(answer.log_r < np.inf))
         if K_N is None and weights_finite:
-            K_N = self._dense.gain(q, r)
+            K_N = self._gain(answer)
         if not (weights_finite and np.all(np.isfinite(u)) and np.all(np.isfinite(K_N))):
             message = "non-finite input" if weights_finite else "non-finite weights"
             if self.on_law_failure == "stop":
                 nan = np.full(self.plant.nu, np.nan)
-                return StepResult(nan, "law-failed", q=q, r=r, message=message, stop=True)
+                return StepResult(
+                    nan, "law-failed", q=q, r=r, message=message, stop=True, **logs
+                )
             u = held_input(u_before, bounds)
             self._u_applied = u  # the fallback input replaces the computed one in the history
             self._path.set_last_input(u)
-            return StepResult(u, "law-failed", q=q, r=r, message=message, diagnostics=diagnostics)
-        plan = self._dense.plan(q, r, x, u_before, w_tilde)
+            return StepResult(
+                u, "law-failed", q=q, r=r, message=message, diagnostics=diagnostics, **logs
+            )
+        plan = self._plan(answer, x, u_before, w_tilde)
         plan_y, plan_u = (
             self._plan_check.crossings(x, plan, bounds)
             if np.all(np.isfinite(plan))
@@ -178,14 +186,38 @@ class RelaxedMPC(TwoPhaseStep):
         )
         diagnostics |= {"plan_breaks_y": float(plan_y), "plan_breaks_u": float(plan_u)}
         self._u_applied = u
-        return StepResult(u, answer.status, K_N=K_N, q=q, r=r, diagnostics=diagnostics)
+        return StepResult(
+            u, answer.status, K_N=K_N, q=q, r=r, diagnostics=diagnostics, **logs
+        )
+
+    def _stiff_step(self, answer: PathAnswer) -> bool:
+        """Whether the benchmark's own solves of this step need the stiff solver."""
+        return self._stiff is not None and spread(answer.log_q, answer.log_r) > FAST_SPREAD
+
+    def _gain(self, answer: PathAnswer) -> np.ndarray:
+        """K_N of eq. 23 for the step's weights, in the reading's arithmetic."""
+        if self._stiff_step(answer):
+            return self._stiff.gain(answer.log_q, answer.log_r)  # type: ignore[union-attr]
+        if self._stiff is not None:
+            return self._dense.gain(*scaled_weights(answer.log_q, answer.log_r))
+        return self._dense.gain(answer.q, answer.r)
+
+    def _plan(
+        self, answer: PathAnswer, x: np.ndarray, u_before: np.ndarray, w_tilde: np.ndarray
+    ) -> np.ndarray:
+        """The step's whole unsaturated plan u~, in the reading's arithmetic."""
+        log_q, log_r = answer.log_q, answer.log_r
+        if self._stiff_step(answer):
+            return self._stiff.plan(log_q, log_r, x, u_before, w_tilde)  # type: ignore[union-attr]
+        q, r = scaled_weights(log_q, log_r) if self._stiff is not None else (answer.q, answer.r)
+        return self._dense.plan(q, r, x, u_before, w_tilde)
 
     def parameters(self) -> dict[str, object]:
         return {
             "type": self.name,
             "N": self.N,
             "alpha": self.alpha,
-            "reading": self.reading.as_dict(),
+            "reading": self.reading.as_dict(),  # arithmetic included
             "path": self.path,
             "on_law_failure": self.on_law_failure,
         }

@@ -37,7 +37,8 @@ from mpcbench.errors import CompilerUnavailable
 from mpcbench.fastpaths.compiled import CompiledPath
 from mpcbench.fastpaths.dense import DensePath
 from mpcbench.fastpaths.riccati import RiccatiPath
-from mpcbench.formulations.relaxed import Reading, weights_function
+from mpcbench.fastpaths.stiff import FAST_SPREAD, StiffSolver
+from mpcbench.formulations.relaxed import Reading, log_weights_function, weights_function
 from mpcbench.model import Plant
 
 LOG = logging.getLogger("mpcbench")
@@ -45,13 +46,37 @@ LOG = logging.getLogger("mpcbench")
 
 @dataclass(frozen=True)
 class PathAnswer:
-    """One step's results, copied out of the path's buffers."""
+    """One step's results, copied out of the path's buffers: the weights also as natural
+    logarithms (exact arithmetic computes only those; q, r are then their exponentials,
+    inf beyond the double range)."""
 
     u: np.ndarray
     K_N: np.ndarray | None
     q: np.ndarray
     r: np.ndarray
     status: str
+    log_q: np.ndarray
+    log_r: np.ndarray
+
+
+def path_answer(
+    u: np.ndarray, K_N: np.ndarray | None, weights: np.ndarray, nr: int, status: str, log: bool
+) -> PathAnswer:
+    """A PathAnswer from the packed weights [q | r], given as logarithms when `log`."""
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        if log:
+            plain, logs = np.exp(weights), weights.copy()
+        else:
+            plain, logs = weights.copy(), np.log(weights)
+    return PathAnswer(
+        u.copy(),
+        None if K_N is None else K_N.copy(),
+        plain[:nr],
+        plain[nr:],
+        status,
+        logs[:nr],
+        logs[nr:],
+    )
 
 
 class RelaxedPath(Protocol):
@@ -75,10 +100,13 @@ class PackedWeights:
         [y | y_prev | u(k-1) | u(k-2) | u(k-3) | w(k+1) | ymin | ymax | umin | umax | alpha]
 
     called through a bound buffer: a step writes y and its data with two copies, and the
-    law's history (y_prev and the three inputs) stays where the Function reads it."""
+    law's history (y_prev and the three inputs) stays where the Function reads it. In
+    exact arithmetic the Function gives the weights' logarithms (`log` True; q and r
+    then hold log q and log r)."""
 
     def __init__(self, nr: int, nu: int, reading: Reading) -> None:
-        function = weights_function(nr, nu, reading)
+        self.log = reading.arithmetic == "exact"
+        function = (log_weights_function if self.log else weights_function)(nr, nu, reading)
         sizes = [function.nnz_in(i) for i in range(function.n_in())]
         offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
         packed = ca.SX.sym("data", int(offsets[-1]))
@@ -96,7 +124,7 @@ class PackedWeights:
         self.step = self.data[o[5] : o[10]]  # w(k+1), ymin, ymax, umin, umax
         self.alpha = self.data[o[10] : o[11]]
         self.q, self.r = self.out[:nr], self.out[nr:]
-        self._nu = nu
+        self._nu, self.nr = nu, nr
 
     def reset(self, y0: np.ndarray, u0: np.ndarray, alpha: float) -> None:
         self.y_prev[:] = y0
@@ -118,14 +146,55 @@ Minimiser = Callable[
 """(q, r, x, u_prev, w_tilde) -> (u, K_N or None, status)."""
 
 
+class ExactMinimiser:
+    """The minimiser of eq. 14 from log-weights (exact arithmetic, docs/method.md).
+
+    Where the weights span at most FAST_SPREAD the path's own fast method answers, on the
+    weights divided by the largest (same minimiser, no overflow); beyond it the stiff
+    solver does (fastpaths/stiff.py) and the step is flagged 'ill-conditioned'. A log
+    weight of +inf or NaN (the law undefined there) gives a NaN input, which the
+    benchmark's checks after the clock see. `packed` is the [log q | log r] buffer that
+    the call's log_q and log_r view: its spread is read in one pass (a few small numpy
+    reductions cost more than the solve's data update)."""
+
+    def __init__(self, fast: Minimiser, stiff: StiffSolver, packed: np.ndarray, nr: int) -> None:
+        self._fast, self._stiff, self._packed = fast, stiff, packed
+        self._scaled = np.empty_like(packed)
+        self._q, self._r = self._scaled[:nr], self._scaled[nr:]
+        self._nan = np.full(len(packed) - nr, np.nan)
+
+    def __call__(
+        self,
+        log_q: np.ndarray,
+        log_r: np.ndarray,
+        x: np.ndarray,
+        u_prev: np.ndarray,
+        w_tilde: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray | None, str]:
+        values = self._packed.tolist()
+        top, low = max(values), min(values)
+        if not top < math.inf or math.isnan(low):  # the law undefined
+            return self._nan.copy(), None, "ok"
+        if top - low <= FAST_SPREAD:
+            scaled = self._scaled
+            np.subtract(self._packed, top, out=scaled)
+            np.exp(scaled, out=scaled)
+            return self._fast(self._q, self._r, x, u_prev, w_tilde)
+        u = self._stiff.plan(log_q, log_r, x, u_prev, w_tilde)[: len(self._nan)]
+        return u, None, "ill-conditioned"
+
+
 class WeightsThenMinimiser:
     """The numpy paths: the weights Function, then a minimiser of eq. 14."""
 
     def __init__(
-        self, name: str, solver: str, plant: Plant, reading: Reading, minimise: Minimiser
+        self, name: str, solver: str, plant: Plant, N: int, reading: Reading, minimise: Minimiser
     ) -> None:
         self.name, self.solver = name, solver
         self.weights = PackedWeights(plant.nr, plant.nu, reading)
+        if self.weights.log:
+            stiff = StiffSolver(plant, N)
+            minimise = ExactMinimiser(minimise, stiff, self.weights.out, plant.nr)
         self._C = np.ascontiguousarray(plant.C, dtype=float)
         self._saturate = reading.saturate_input
         self._minimise = minimise
@@ -155,13 +224,8 @@ class WeightsThenMinimiser:
     def answer(self) -> PathAnswer:
         assert self._answer is not None, "compute() first"
         u, K_N, status = self._answer
-        return PathAnswer(
-            u.copy(),
-            None if K_N is None else K_N.copy(),
-            self.weights.q.copy(),
-            self.weights.r.copy(),
-            status,
-        )
+        weights = self.weights
+        return path_answer(u, K_N, weights.out, weights.nr, status, weights.log)
 
     def set_last_input(self, u: np.ndarray) -> None:
         self.weights.u1[:] = u
@@ -170,19 +234,26 @@ class WeightsThenMinimiser:
 class Compiled:
     """The generated-C step (weights, Riccati recursion, saturation, history).
 
-    Its explicit Cholesky of the stage matrix has no fallback in C: when the input comes
-    back non-finite while the weights are finite (a factor of a matrix that is positive
-    definite in exact arithmetic failed in floating point, weights spanning more than
-    ~1e16), the step is solved by the dense path (its least-squares fallback included),
-    flagged 'ill-conditioned' as the dense path flags it, and the C history corrected.
-    This runs inside the timed window, as the dense path's own fallback does.
+    Its explicit Cholesky of the stage matrix has no fallback in C. In exact arithmetic a
+    step whose log-weights span more than FAST_SPREAD, or whose input came back
+    non-finite, is solved again by the stiff solver (fastpaths/stiff.py) and flagged
+    'ill-conditioned'. In double arithmetic, when the
+    input comes back non-finite while the weights are finite (a factor of a matrix that
+    is positive definite in exact arithmetic failed in floating point), the step is solved
+    by the dense path (its least-squares fallback included), flagged as the dense path
+    flags it. Either way the C history is corrected, inside the timed window, as the
+    numpy paths' own fallbacks run there.
     """
 
     name, solver = "compiled", "closed-form-compiled"
 
-    def __init__(self, path: CompiledPath, dense: DensePath, saturate: bool) -> None:
-        self._path, self._dense, self._saturate = path, dense, saturate
-        self._fallback: np.ndarray | None = None
+    def __init__(
+        self, path: CompiledPath, dense: DensePath, reading: Reading, stiff: StiffSolver | None
+    ) -> None:
+        self._path, self._dense, self._stiff = path, dense, stiff
+        self._saturate = reading.saturate_input
+        self._log = reading.arithmetic == "exact"
+        self._fallback: tuple[np.ndarray, str] | None = None
         self.solve_ns = 0
 
     def reset(self, x0: np.ndarray, u0: np.ndarray, alpha: float) -> None:
@@ -194,25 +265,47 @@ class Compiled:
         start = time.perf_counter_ns()
         u = path.compute(x, w_tilde, bounds.ymin, bounds.ymax, bounds.umin, bounds.umax)
         self._fallback = None
-        if not math.isfinite(u.dot(u)) and np.isfinite(path.q).all() and np.isfinite(path.r).all():
-            u, _ = self._dense.solve(path.q, path.r, x, path.u_km2, w_tilde)  # u_km2: u(k-1)
+        again = self._solve_again(x, w_tilde)
+        if again is not None:
+            u = again[0]
             if self._saturate:
                 u = np.minimum(np.maximum(u, bounds.umin), bounds.umax)
             path.set_last_input(u)
-            self._fallback = u
+            self._fallback = (u, again[1])
         self.solve_ns = time.perf_counter_ns() - start
         return u
 
+    def _solve_again(self, x: np.ndarray, w_tilde: np.ndarray) -> tuple[np.ndarray, str] | None:
+        """The step's input by another solver where the C answer is not trusted, or None."""
+        path = self._path
+        values = path.weights.tolist()  # 4 numbers: cheaper than two numpy reductions
+        top, low = max(values), min(values)
+        if self._log:
+            if not top < math.inf or math.isnan(low):  # the law undefined: NaN input stands
+                return None
+            if top - low <= FAST_SPREAD and math.isfinite(path.u.dot(path.u)):
+                return None
+            log_q, log_r = path.q, path.r
+            u = self._stiff.plan(log_q, log_r, x, path.u_km2, w_tilde)[: path.plant.nu]
+            return u, "ill-conditioned"  # u_km2: u(k-1), the history already shifted
+        if math.isfinite(path.u.dot(path.u)) or not math.isfinite(top + low):
+            return None
+        return self._dense.solve(path.q, path.r, x, path.u_km2, w_tilde)
+
     def answer(self) -> PathAnswer:
         p = self._path
-        if self._fallback is not None:  # K_N by the dense gain (RelaxedMPC.finish)
-            return PathAnswer(
-                self._fallback.copy(), None, p.q.copy(), p.r.copy(), "ill-conditioned"
-            )
-        return PathAnswer(p.u.copy(), p.K_N.copy(), p.q.copy(), p.r.copy(), "ok")
+        nr = p.plant.nr
+        if self._fallback is not None:  # K_N by the benchmark after the clock
+            u, status = self._fallback
+            return path_answer(u, None, p.weights, nr, status, self._log)
+        return path_answer(p.u, p.K_N, p.weights, nr, "ok", self._log)
 
     def set_last_input(self, u: np.ndarray) -> None:
         self._path.set_last_input(u)
+
+
+def _stiff(plant: Plant, N: int, reading: Reading) -> StiffSolver | None:
+    return StiffSolver(plant, N) if reading.arithmetic == "exact" else None
 
 
 def dense_path(plant: Plant, N: int, reading: Reading, dense: DensePath) -> RelaxedPath:
@@ -220,7 +313,7 @@ def dense_path(plant: Plant, N: int, reading: Reading, dense: DensePath) -> Rela
         u, status = dense.solve(q, r, x, u_prev, w)
         return u, None, status
 
-    return WeightsThenMinimiser("dense", "closed-form", plant, reading, minimise)
+    return WeightsThenMinimiser("dense", "closed-form", plant, N, reading, minimise)
 
 
 def riccati_path(plant: Plant, N: int, reading: Reading, dense: DensePath) -> RelaxedPath:
@@ -234,12 +327,13 @@ def riccati_path(plant: Plant, N: int, reading: Reading, dense: DensePath) -> Re
             u, status = dense.solve(q, r, x, u_prev, w)
             return u, None, status
 
-    return WeightsThenMinimiser("riccati", "closed-form-riccati", plant, reading, minimise)
+    return WeightsThenMinimiser("riccati", "closed-form-riccati", plant, N, reading, minimise)
 
 
 def compiled_path(plant: Plant, N: int, reading: Reading, dense: DensePath) -> RelaxedPath:
     try:
-        return Compiled(CompiledPath(plant, N, reading), dense, reading.saturate_input)
+        path = CompiledPath(plant, N, reading)
+        return Compiled(path, dense, reading, _stiff(plant, N, reading))
     except CompilerUnavailable as exc:
         LOG.warning("relaxed law: compiled path unavailable (%s); using the dense path", exc)
         return dense_path(plant, N, reading, dense)

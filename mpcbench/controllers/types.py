@@ -97,6 +97,10 @@ class ControllerType:
     defaults: dict[str, Any] = field(default_factory=dict)
     description: str = ""
     """One line for `run-study --list`."""
+    exact_law: Callable[[ControllerSpec], ControllerSpec] | None = None
+    """The same law computed exactly on its reference numeric path, for the benchmark's
+    sensitivity check after each run (two closed loops whose x0 differ by 1e-12,
+    mpcbench.metrics.sensitivity); None: the type has no such check."""
     own_solvers: Callable[[], dict[str, str]] | None = None
     """For a per-backend type whose solvers are not QP backends of solvers.REGISTRY: every
     solver name it accepts, mapped to '' where it can run here, else to why not (with the
@@ -165,6 +169,14 @@ def _build_relaxed(spec: ControllerSpec, plant: Plant) -> Controller:
         path=setting(spec, "path"),
         on_law_failure=setting(spec, "on_law_failure"),
     )
+
+
+def _exact_dense_relaxed(spec: ControllerSpec) -> ControllerSpec:
+    """The relaxed law of `spec` in exact arithmetic on the dense path."""
+    reading = setting(spec, "reading")
+    table = dict(reading) if isinstance(reading, dict) else {"base": reading}
+    table["arithmetic"] = "exact"
+    return replace(spec, settings={**spec.settings, "path": "dense", "reading": table})
 
 
 def flag(spec: ControllerSpec, key: str) -> bool:
@@ -321,6 +333,7 @@ TYPES: dict[str, ControllerType] = {
         _build_relaxed,
         defaults={"reading": DEFAULT_READING, "path": "dense", "on_law_failure": "fallback"},
         description="the paper's relaxed-cost law: unconstrained QP, weights recomputed each step",
+        exact_law=_exact_dense_relaxed,
     ),
     "unconstrained": ControllerType(
         frozenset({"q", "r", "preview"}),

@@ -9,7 +9,10 @@ packed output vector,
               (next history: y(k) = C x, then the inputs shifted by one)
 
 (INPUT_LAYOUT, OUTPUT_LAYOUT; w_tilde = w(k+1..k+N) stacked row by row, K_N column-major).
-It evaluates the weights with `weights_function` (inlined, y = C x) and then minimises
+It evaluates the weights with `weights_function` (inlined, y = C x; in exact arithmetic
+`log_weights_function`, the q and r blocks then hold log q and log r, and the recursion
+runs on the weights divided by the largest, which have the same minimiser and cannot
+overflow; the stiff steps are the caller's, fastpaths/stiff.py) and then minimises
 the paper's cost J (no 1/2 factor) with those diagonal weights by a backward Riccati
 recursion on the augmented state xi = [x; u_prev]: the step time grows linearly in N,
 where the dense eq. 14 grows as N^3. The recursion's stages are one SX Function chained
@@ -50,7 +53,7 @@ import casadi as ca
 import numpy as np
 
 from mpcbench.errors import CompilerUnavailable, InputError
-from mpcbench.formulations.relaxed import Reading, weights_function
+from mpcbench.formulations.relaxed import Reading, log_weights_function, weights_function
 from mpcbench.model import Plant
 
 FUNCTION_NAME = "relaxed_step"
@@ -350,6 +353,9 @@ class _Start:
     CtQ: ca.SX
     CtQC: ca.SX
     stage: ca.Function | None
+    reported: tuple[ca.SX, ca.SX] | None = None
+    """What the q and r output blocks hold when not q, r themselves: in exact arithmetic
+    log q and log r (q, r are then the weights divided by the largest)."""
 
 
 def _start(plant: Plant, N: int, reading: Reading, stage_calls: bool) -> _Start:
@@ -366,13 +372,20 @@ def _start(plant: Plant, N: int, reading: Reading, stage_calls: bool) -> _Start:
     symbols["alpha"] = alpha
     A, B, C = (ca.sparsify(ca.DM(M)) for M in (plant.A, plant.B, plant.C))
     y = C @ x
-    weights = weights_function(nr, nu, reading)
-    q, r = weights(y, y_prev, u1, u2, u3, w_tilde[:nr], ymin, ymax, umin, umax, alpha)
+    data = (y, y_prev, u1, u2, u3, w_tilde[:nr], ymin, ymax, umin, umax, alpha)
+    reported = None
+    if reading.arithmetic == "exact":  # same minimiser, no overflow: q, r over the largest
+        log_q, log_r = log_weights_function(nr, nu, reading)(*data)
+        top = ca.fmax(ca.mmax(log_q), ca.mmax(log_r))
+        q, r, reported = ca.exp(log_q - top), ca.exp(log_r - top), (log_q, log_r)
+    else:
+        q, r = weights_function(nr, nu, reading)(*data)
     CtQ, CtQC = _output_weights(C, q)
     stage = None
     if stage_calls and N > 2 and q.is_dense() and r.is_dense() and _is_symbolic(ca.vertcat(q, r)):
         stage = _stage_function(A, B, C)
-    return _Start(A, B, {k: symbols[k] for k in INPUT_LAYOUT}, y, q, r, CtQ, CtQC, stage)
+    symbols = {k: symbols[k] for k in INPUT_LAYOUT}
+    return _Start(A, B, symbols, y, q, r, CtQ, CtQC, stage, reported)
 
 
 def _w(start: _Start, nr: int, i: int) -> ca.SX:
@@ -400,6 +413,7 @@ def _results(start: _Start, P: tuple[ca.SX, ...], q: ca.SX, r: ca.SX) -> dict[st
     L, inv_diag, Zx, Zu, zg = _factor_stage(start.A, start.B, *P, ca.diag(r))
     u = -_backward(L, inv_diag, Zx @ x + Zu @ u1 + zg)
     K_N = _backward(L, inv_diag, Zx)  # M^-1 Gx = Pi_1 H^-1 F1
+    q, r = start.reported or (q, r)
     results = {"u": u, "K_N": ca.vec(K_N), "q": q, "r": r}
     results |= {"next_y_prev": start.y, "next_u_km1": u, "next_u_km2": u1}
     results |= {"next_u_km3": u2, "u_unsaturated": u}
@@ -665,6 +679,7 @@ class CompiledPath:
         self.K_N = view(self._out[s_out["K_N"]].reshape(n, nu).T)
         self.q = view(self._out[s_out["q"]])
         self.r = view(self._out[s_out["r"]])
+        self.weights = view(self._out[s_out["q"].start : s_out["r"].stop])  # [q | r]
         self.u_unsaturated = view(self._out[s_out["u_unsaturated"]])
         self.y_prev, self.u_km1, self.u_km2, self.u_km3 = (
             view(self._z[s_in[name]]) for name in ("y_prev", "u_km1", "u_km2", "u_km3")

@@ -19,6 +19,7 @@ QForm = Literal["exp-product", "exp-times-c"]
 Distance = Literal["literal", "guarded"]
 PreviousIncrement = Literal["previous-increment", "same-increment"]
 CRule = Literal["paired", "max"]
+Arithmetic = Literal["exact", "double"]
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,12 @@ class Reading:
     """Clip the applied input to [umin, umax]; the paper claims no clipping is needed."""
     preview: bool = False
     """w~ previews the scheduled reference over the horizon; otherwise w(k) is repeated."""
+    arithmetic: Arithmetic = "exact"
+    """How the law is computed, not what it is. 'exact' (default): weights kept as
+    natural logarithms (no exponential that can overflow) and the minimiser of eq. 14
+    solved to double accuracy for any finite weights (stiff steps by sorted, pivoted QR,
+    docs/method.md section 6); 'double': the text executed in IEEE double, q = e^(...)
+    may overflow and the normal equations lose accuracy when the weights span > ~1e8."""
 
     def __post_init__(self) -> None:
         allowed = {
@@ -51,6 +58,7 @@ class Reading:
             "distance": Distance.__args__,
             "previous_increment": PreviousIncrement.__args__,
             "c_rule": CRule.__args__,
+            "arithmetic": Arithmetic.__args__,
         }
         for name, options in allowed.items():
             if getattr(self, name) not in options:
@@ -168,12 +176,9 @@ def _distance(v: ca.SX, vmin: ca.SX, vmax: ca.SX, reading: Reading) -> ca.SX:
     return ca.fmax(ca.fmin(v - vmin, vmax - v), reading.guard_eps)
 
 
-def weights_function(nr: int, nu: int, reading: Reading) -> ca.Function:
-    """Eqs. 18-21 in causal indexing (reading `previous_increment`).
-
-    At instant k the controller knows y(k), y(k-1) and the applied u(k-1), u(k-2),
-    u(k-3). Then y^ = 2 y(k) - y(k-1), u^ = 2 u(k-1) - u(k-2), du^ = u(k-1) - u(k-2).
-    """
+def _weight_terms(nr: int, nu: int, reading: Reading) -> tuple[list[ca.SX], ca.SX, ca.SX, ca.SX]:
+    """Symbols (WEIGHT_INPUTS order) and the terms c_out (per output), sigma, r of eqs.
+    18-21 in causal indexing (reading `previous_increment`)."""
     if reading.c_rule == "paired" and nr != nu:
         raise InputError(
             f"reading.c_rule: 'paired' pairs output p with input p and needs nr == nu "
@@ -189,8 +194,34 @@ def weights_function(nr: int, nu: int, reading: Reading) -> ca.Function:
     c = 1 / _distance(u_hat, umin, umax, reading)
     sigma = alpha + ca.fabs(y_hat - w) / _distance(y_hat, ymin, ymax, reading)
     c_out = c if reading.c_rule == "paired" else ca.repmat(ca.mmax(c), nr, 1)
-    q = ca.exp(sigma * c_out) if reading.q_form == "exp-product" else ca.exp(sigma) * c_out
     r = c + ca.fabs(du_hat - du_prev)
     inputs = [y, y_prev, u1, u2, u3, w, ymin, ymax, umin, umax, alpha]
-    names = ["y", "y_prev", "u_km1", "u_km2", "u_km3", "w", "ymin", "ymax", "umin", "umax", "alpha"]
-    return ca.Function("relaxed_weights", inputs, [q, r], names, ["q", "r"])
+    return inputs, c_out, sigma, r
+
+
+WEIGHT_INPUTS = ["y", "y_prev", "u_km1", "u_km2", "u_km3", "w", "ymin", "ymax", "umin", "umax"]
+WEIGHT_INPUTS += ["alpha"]
+
+
+def weights_function(nr: int, nu: int, reading: Reading) -> ca.Function:
+    """Eqs. 18-21 in causal indexing (reading `previous_increment`), in IEEE double.
+
+    At instant k the controller knows y(k), y(k-1) and the applied u(k-1), u(k-2),
+    u(k-3). Then y^ = 2 y(k) - y(k-1), u^ = 2 u(k-1) - u(k-2), du^ = u(k-1) - u(k-2).
+    """
+    inputs, c_out, sigma, r = _weight_terms(nr, nu, reading)
+    q = ca.exp(sigma * c_out) if reading.q_form == "exp-product" else ca.exp(sigma) * c_out
+    return ca.Function("relaxed_weights", inputs, [q, r], WEIGHT_INPUTS, ["q", "r"])
+
+
+def log_weights_function(nr: int, nu: int, reading: Reading) -> ca.Function:
+    """The same weights as natural logarithms, with no exponential that can overflow:
+    log q = sigma c ('exp-product') or sigma + log c ('exp-times-c'), log r = log(c + |...|).
+
+    +inf where the law itself is undefined (a literal distance of zero: c or sigma is
+    1/0); the minimiser depends only on differences of these logarithms."""
+    inputs, c_out, sigma, r = _weight_terms(nr, nu, reading)
+    log_q = sigma * c_out if reading.q_form == "exp-product" else sigma + ca.log(c_out)
+    return ca.Function(
+        "relaxed_log_weights", inputs, [log_q, ca.log(r)], WEIGHT_INPUTS, ["log_q", "log_r"]
+    )

@@ -38,9 +38,10 @@ from mpcbench.verdict import headline, plant_verdict
 
 
 def trajectory_frame(traj: Trajectory) -> pd.DataFrame:
-    """One row per step: k, t, w<i>, y<i>, u<i>, x<i>, bounds, sn, step_us, status, q<i>, r<i>
-    (relaxed law), and for constrained MPC iterations, primal_residual, dual_residual,
-    complementarity, objective, update_us, solve_us (NaN where no solve was made)."""
+    """One row per step: k, t, w<i>, y<i>, u<i>, x<i>, bounds, sn, step_us, status, q<i>,
+    r<i>, log_q<i>, log_r<i> (relaxed law), and for constrained MPC iterations,
+    primal_residual, dual_residual, complementarity, objective, update_us, solve_us (NaN
+    where no solve was made)."""
     columns: dict[str, object] = {"k": np.arange(len(traj.t)), "t": traj.t}
     for prefix, data in (
         ("w", traj.w),
@@ -58,7 +59,8 @@ def trajectory_frame(traj: Trajectory) -> pd.DataFrame:
     columns["step_us"] = traj.step_ns / 1e3
     columns["verify_us"] = traj.verify_ns / 1e3
     columns["status"] = traj.status
-    for prefix, data in (("q", traj.q), ("r", traj.r)):
+    logs = (("log_q", traj.log_q), ("log_r", traj.log_r))
+    for prefix, data in (("q", traj.q), ("r", traj.r), *logs):
         if data is not None:
             for i in range(data.shape[1]):
                 columns[f"{prefix}{i + 1}"] = data[:, i]
@@ -142,8 +144,11 @@ def _write_trajectories(results: list[RunResult], folder: Path) -> None:
         if result.trajectory is not None:
             t = result.trajectory
             name = f"{t.plant.name}__{result.scenario}__{result.controller.name}__{t.solver}.csv"
-            # 10 significant digits: far below any tolerance compared, half the size.
-            trajectory_frame(t).to_csv(folder / name, index=False, float_format="%.10g")
+            # 10 significant digits: far below any tolerance compared, half the size. A law
+            # with weights gets 17 (round-trip exact), so its steps can be replayed against
+            # a high-precision reference (tools/law_accuracy.py).
+            digits = "%.17g" if t.log_q is not None else "%.10g"
+            trajectory_frame(t).to_csv(folder / name, index=False, float_format=digits)
 
 
 def metrics_frame(results: list[RunResult]) -> pd.DataFrame:
