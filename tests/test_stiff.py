@@ -7,6 +7,7 @@ mpcbench), on the steps of the bundled studies' binding scenarios.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import replace
@@ -23,8 +24,10 @@ from mpcbench.errors import InputError
 from mpcbench.fastpaths.dense import DensePath
 from mpcbench.fastpaths.stiff import StiffSolver, compressed, scaled_weights, spread
 from mpcbench.formulations.relaxed import READINGS, reading_from_spec
+from mpcbench.output.agreement import path_agreement
+from mpcbench.run import run_one, study_items
 from mpcbench.simulate import Trajectory, simulate
-from mpcbench.studyfile import load_study
+from mpcbench.studyfile import Timing, load_study, load_study_or_suite
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 INTEGRATOR = make_plant(np.eye(1), np.eye(1), np.eye(1))
@@ -220,3 +223,31 @@ def test_double_precision_fails_where_the_weights_are_stiff() -> None:
         q, r = scaled_weights(traj.log_q[k], traj.log_r[k])
         normal, _ = DensePath(plant, N).solve(q, r, *args)
     assert not np.allclose(normal, u_ref, rtol=1e-3, atol=1e-3)
+
+
+def test_the_summary_says_whether_the_paths_agree_and_where_they_part(
+    compiled_cache: None,
+) -> None:
+    # tension_floor on the three paths (one run each, no repeats): they agree (the test
+    # above); a copy with one input moved by 1e-3 at step 5 parts from step 5.
+    suite = load_study_or_suite(STUDIES / "bench_paper.toml")
+    study = next(s for s in suite.studies if s.name == "paper_tape")
+    items = [
+        dataclasses.replace(i, timing=Timing(warmup_steps=0, repeat=1))
+        for i in study_items(study)
+        if i.controller.name == "relaxed" and i.scenario.name == "tension_floor"
+    ]
+    results = [run_one(i) for i in items]
+    assert len(results) == 3
+    lines = path_agreement(results)
+    assert lines[0] == "## Numeric paths of the relaxed law"
+    (line,) = [x for x in lines if x.startswith("- ")]
+    assert line.startswith("- `relaxed` on `tension_floor` (`closed-form`, `closed-form-riccati`")
+    assert "agree within 1e-06 x (1 + max |signal|)" in line and "sensitivity gain" in line
+    moved = results[2].trajectory
+    assert moved is not None
+    u = moved.u.copy()
+    u[5, 0] += 1e-3 * (1 + np.max(np.abs(u)))
+    results[2] = dataclasses.replace(results[2], trajectory=dataclasses.replace(moved, u=u))
+    (line,) = [x for x in path_agreement(results) if x.startswith("- ")]
+    assert "part from step 5" in line

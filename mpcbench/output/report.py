@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from mpcbench.formatting import fmt, strict_json
+from mpcbench.output.agreement import path_agreement
 from mpcbench.output.atomic import write_atomically
 from mpcbench.output.figure_set import FigureSet, draw_figures
 from mpcbench.output.readings_report import readings_tables
@@ -195,6 +196,7 @@ def summary_markdown(
     lines += what_was_run(study, results, environment, selection)
     if verdict:
         lines += [f"## Verdict: {plant.name}", ""] + verdict
+    lines += path_agreement(results)
     if study.warnings:
         lines += ["**Warnings at load time:**", ""] + [f"- {w}" for w in study.warnings] + [""]
     readings = [t for t in tables if t.section == "readings"]
