@@ -95,8 +95,8 @@ def test_the_minimiser_routes_by_spread_and_refuses_an_undefined_law() -> None:
     minimise = ExactMinimiser(fast, StiffSolver(INTEGRATOR, 1), packed, 1)
     x, w, u_p = np.array([0.0]), np.array([[1.0]]), np.zeros(1)
 
-    def call(log_q: float):  # type: ignore[no-untyped-def]
-        packed[:] = log_q, 0.0
+    def call(log_q: float, log_r: float = 0.0):  # type: ignore[no-untyped-def]
+        packed[:] = log_q, log_r
         return minimise(packed[:1], packed[1:], x, u_p, w)
 
     # ln 1e6 = 13.81551055796...: a spread just below it goes to the fast method, on the
@@ -109,9 +109,9 @@ def test_the_minimiser_routes_by_spread_and_refuses_an_undefined_law() -> None:
     u, _, status = call(13.8155106)
     assert status == "ill-conditioned" and len(calls) == 1
     np.testing.assert_allclose(u, [1 / (1 + 1e-6)], rtol=1e-9)
-    for undefined in (math.inf, math.nan):
-        u, _, _ = call(undefined)
-        assert np.isnan(u).all()
+    for log_q, log_r in ((math.inf, 0.0), (math.nan, 0.0), (0.0, math.nan), (-math.inf,) * 2):
+        u, _, _ = call(log_q, log_r)  # a NaN second: max and min of [0, nan] are both 0
+        assert np.isnan(u).all() and len(calls) == 1
 
 
 def test_arithmetic_is_a_checked_reading_field() -> None:

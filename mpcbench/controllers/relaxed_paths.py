@@ -146,6 +146,12 @@ Minimiser = Callable[
 """(q, r, x, u_prev, w_tilde) -> (u, K_N or None, status)."""
 
 
+def defined(log_weights: list[float], top: float) -> bool:
+    """Whether the law is defined at log-weights whose largest is `top`: none NaN (a sum,
+    since max and min of a list skip a NaN that is not first), none +inf, not all -inf."""
+    return not math.isnan(sum(log_weights)) and -math.inf < top < math.inf
+
+
 class ExactMinimiser:
     """The minimiser of eq. 14 from log-weights (exact arithmetic, docs/method.md).
 
@@ -173,7 +179,7 @@ class ExactMinimiser:
     ) -> tuple[np.ndarray, np.ndarray | None, str]:
         values = self._packed.tolist()
         top, low = max(values), min(values)
-        if not top < math.inf or math.isnan(low):  # the law undefined
+        if not defined(values, top):
             return self._nan.copy(), None, "ok"
         if top - low <= FAST_SPREAD:
             scaled = self._scaled
@@ -281,7 +287,7 @@ class Compiled:
         values = path.weights.tolist()  # 4 numbers: cheaper than two numpy reductions
         top, low = max(values), min(values)
         if self._log:
-            if not top < math.inf or math.isnan(low):  # the law undefined: NaN input stands
+            if not defined(values, top):  # the NaN input stands
                 return None
             if top - low <= FAST_SPREAD and math.isfinite(path.u.dot(path.u)):
                 return None
