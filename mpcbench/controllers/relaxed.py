@@ -12,7 +12,10 @@ interchangeable numeric paths (the `solver` column names them):
   compiler it falls back to the dense path with one message.
 
 The weights of the numpy paths come from the CasADi Function of eqs. 18-21, called
-through a bound buffer (no per-call argument conversion).
+through a bound buffer (no per-call argument conversion). The reading's `arithmetic`
+says how the law is computed: 'exact' (default) keeps the weights as logarithms and
+solves stiff steps by the stiff solver (fastpaths/stiff.py) on every path, so the answer
+is the law's to double accuracy; 'double' runs the text in IEEE double (docs/method.md).
 
 The timed window (`compute`) is the weights, the solve, the optional saturation and the
 law's history update. After the clock (`finish`) the benchmark checks that weights,
@@ -156,7 +159,8 @@ class RelaxedMPC(TwoPhaseStep):
         return self._path.compute(x, w_tilde, bounds)
 
     def finish(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> StepResult:
-        """Finite weights, input and gain, or the law-failure policy; plan activity."""
+        """Finite weights (log w < inf), input and gain, or the law-failure policy; plan
+        activity. K_N and the plan use the stiff solver where the weights are stiff."""
         answer = self._path.answer()
         u, K_N, q, r = answer.u, answer.K_N, answer.q, answer.r
         logs = {"log_q": answer.log_q, "log_r": answer.log_r}

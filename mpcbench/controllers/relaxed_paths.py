@@ -17,6 +17,12 @@ saturation and the law's history (y(k-1), u(k-1..k-3)). RelaxedMPC only calls it
                                         (fastpaths/compiled); without a C compiler the
                                         dense path, with one message
 
+In exact arithmetic (Reading.arithmetic, the default) every path computes the weights'
+logarithms, runs its own method on the weights over the largest where they span at most
+FAST_SPREAD, and gives a stiffer step to the stiff solver (fastpaths/stiff.py), inside
+the timed window; such a step is 'ill-conditioned'. In double arithmetic each path
+executes the text in IEEE double, overflow included.
+
 Adding a path is one class here and one line in PATHS.
 """
 

@@ -719,6 +719,11 @@ class CompiledPath:
         self._history[:] = self._next_history
         return self.u
 
+    def call(self) -> None:
+        """The C code alone on the bound vectors as they are: no copy in or out, the
+        history not shifted (a benchmark's measure of the C solve time)."""
+        self._trigger()
+
     def set_last_input(self, u: np.ndarray) -> None:
         """Make u the input applied at the last step (u_km1 of the next one), in place of
         the computed one; y_prev, u_km2 and u_km3 are unchanged."""
