@@ -1,7 +1,7 @@
 """Replay every recorded step of the relaxed law against a high-precision reference.
 
     python tools/law_accuracy.py results/paper_jet [--study studies/paper_jet.toml]
-                                                   [--stride 1]
+                                                   [--stride 1] [--paths dense,riccati]
 
 For each relaxed trajectory of a results folder (those with `log_q<i>` columns, written
 with 17 significant digits), each step k rebuilds the law's per-step problem from the
@@ -12,7 +12,9 @@ beyond the weights' spread) and recomputes the log-weights of eqs. 18-21 at 50 d
 from the recorded history. Printed per run: the steps checked, the `law-failed` steps
 (no law answer to check), the worst error of the applied input against the reference's
 (clipped when the reading saturates), relative to 1 + |u|, and the worst log-weight
-error. A `double` run's errors are double precision's, not the law's.
+error. A `double` run's errors are double precision's, not the law's. With `--paths`
+the records come from closed loops run here on those numeric paths (a results folder
+holds the trajectories of the paths its study ran).
 """
 
 from __future__ import annotations
@@ -21,13 +23,15 @@ import argparse
 import importlib.util
 import json
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from mpcbench.formulations.relaxed import reading_from_spec
+from mpcbench.output.report import trajectory_frame
+from mpcbench.simulate import simulate
 from mpcbench.studyfile import load_study
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -110,39 +114,66 @@ def reference_plan(reference, plant, N, x, u_prev, w_tilde, log_q, log_r) -> lis
     return _SOLVERS[key].plan(x, u_prev, w_tilde, log_q, log_r)[: plant.nu]
 
 
+def _recorded(results: Path, study) -> list[tuple[str, str, str, pd.DataFrame]]:
+    """(scenario, controller, path, frame) of every relaxed trajectory in a results folder."""
+    folder = results / "trajectories"
+    runs = []
+    for path in sorted(folder.glob("*.csv")) if folder.is_dir() else []:
+        _, scenario, controller, solver = path.stem.split("__")
+        frame = pd.read_csv(path)
+        if "log_q1" in frame:
+            runs.append((scenario, controller, solver, frame))
+    return runs
+
+
+def _rerun(study, paths: list[str]) -> list[tuple[str, str, str, pd.DataFrame]]:
+    """The same records from closed loops run here, each relaxed controller on each path."""
+    runs = []
+    for spec in (s for s in study.controllers if s.type == "relaxed"):
+        for path in paths:
+            law = replace(spec, settings={**spec.settings, "path": path})
+            for scenario in study.scenarios:
+                with np.errstate(all="ignore"):
+                    traj = simulate(study.plant, scenario, law.build(study.plant))
+                runs.append((scenario.name, spec.name, traj.solver, trajectory_frame(traj)))
+    return runs
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("results", type=Path, help="a study's results folder")
     parser.add_argument("--study", help="its study file (default: from the manifest)")
     parser.add_argument("--stride", type=int, default=1, help="check every n-th step")
+    parser.add_argument(
+        "--paths",
+        help="instead of the recorded trajectories, run each relaxed controller here on "
+        "these numeric paths (comma-separated: dense,riccati,compiled) and check those",
+    )
     args = parser.parse_args(argv)
     study = load_study(_study_path(args.results, args.study))
     reference = _reference_module()
-    folder = args.results / "trajectories"
-    files = sorted(folder.glob("*.csv")) if folder.is_dir() else []
+    runs = _rerun(study, args.paths.split(",")) if args.paths else _recorded(args.results, study)
+    if not runs:
+        print(
+            f"law_accuracy: no relaxed trajectory with log-weights in {args.results}",
+            file=sys.stderr,
+        )
+        return 1
     print(
         f"{'scenario':<16} {'controller':<16} {'path':<22} {'arithmetic':<10} "
         f"{'checked':>7} {'law-failed':>10} {'worst u error':>13} {'at k':>5} {'log-w error':>11}"
     )
-    found = 0
-    for path in files:
-        _, scenario_name, controller, solver = path.stem.split("__")
-        frame = pd.read_csv(path)
-        if "log_q1" not in frame:
-            continue
+    for scenario_name, controller, solver, frame in runs:
         spec = next(s for s in study.controllers if s.name == controller and s.type == "relaxed")
         scenario = next(s for s in study.scenarios if s.name == scenario_name)
         arithmetic = reading_from_spec(spec.settings.get("reading", "paper-literal")).arithmetic
         worst = replay(frame, study, spec, scenario, reference, args.stride)
-        found += 1
         print(
             f"{scenario_name:<16} {controller:<16} {solver:<22} {arithmetic:<10} "
             f"{worst.checked:>7} {worst.law_failed:>10} {worst.u_error:>13.2e} "
-            f"{worst.u_step:>5} {worst.weight_error:>11.1e}"
+            f"{worst.u_step:>5} {worst.weight_error:>11.1e}",
+            flush=True,
         )
-    if not found:
-        print(f"law_accuracy: no relaxed trajectory with log-weights in {folder}", file=sys.stderr)
-        return 1
     return 0
 
 
