@@ -25,7 +25,7 @@ from mpcbench.fastpaths.dense import DensePath
 from mpcbench.fastpaths.stiff import StiffSolver, compressed, scaled_weights, spread
 from mpcbench.formulations.relaxed import READINGS, reading_from_spec
 from mpcbench.output.agreement import path_agreement
-from mpcbench.run import run_one, study_items
+from mpcbench.run import arithmetic_columns, run_one, study_items
 from mpcbench.simulate import Trajectory, simulate
 from mpcbench.studyfile import Timing, load_study, load_study_or_suite
 
@@ -251,3 +251,20 @@ def test_the_summary_says_whether_the_paths_agree_and_where_they_part(
     results[2] = dataclasses.replace(results[2], trajectory=dataclasses.replace(moved, u=u))
     (line,) = [x for x in path_agreement(results) if x.startswith("- ")]
     assert "part from step 5" in line
+
+
+def test_the_law_key_pairs_one_law_across_arithmetics_and_paths() -> None:
+    # Same N, alpha and reading but for arithmetic and path: one key. Another alpha, or
+    # another reading field: another key. A law without a reading gets no columns.
+    bounded = READINGS["bounded"][0]
+    double = replace(bounded, arithmetic="double")
+
+    def columns(reading, alpha=1.0, path="dense"):  # type: ignore[no-untyped-def]
+        return arithmetic_columns(RelaxedMPC(INTEGRATOR, 3, alpha, reading, path=path).parameters())
+
+    exact = columns(bounded)
+    assert exact["arithmetic"] == "exact" and columns(double)["arithmetic"] == "double"
+    assert columns(double, path="riccati")["law_key"] == exact["law_key"]
+    assert columns(bounded, alpha=2.0)["law_key"] != exact["law_key"]
+    assert columns(replace(bounded, guard_eps=1e-4))["law_key"] != exact["law_key"]
+    assert arithmetic_columns({"type": "alamir", "N": 3}) == {}

@@ -496,3 +496,32 @@ def test_slash_in_controller_name_is_rejected_or_harmless(tmp_path: Path) -> Non
     results = tmp_path / "res"
     assert run_cli(write_study(tmp_path, text), results) in (0, 2)
     assert not list(results.glob(".small.*tmp"))
+
+
+def test_e2e_relaxed_records_log_weights_at_full_precision(
+    e2e_results: tuple[Path, Path],
+) -> None:
+    # The relaxed trajectory carries the weights as logarithms, written with 17
+    # significant digits (round-trip exact, for tools/law_accuracy.py); the constant-weight
+    # law's stays at 10 and has no log columns. metrics.csv names the relaxed law's
+    # arithmetic, its law_key and its sensitivity; the other law leaves them empty.
+    folder = e2e_results[1]
+    relaxed = pd.read_csv(folder / "trajectories" / "twin__step__relaxed__closed-form.csv")
+    np.testing.assert_allclose(relaxed["log_q1"], np.log(relaxed["q1"]), rtol=1e-14)
+    np.testing.assert_allclose(relaxed["log_r1"], np.log(relaxed["r1"]), rtol=1e-14)
+
+    def longest_mantissa(name: str) -> int:
+        text = (folder / "trajectories" / name).read_text().splitlines()[1:]
+        fields = [f for line in text for f in line.split(",")]
+        return max(len(f.lstrip("-").split("e")[0].replace(".", "").lstrip("0")) for f in fields)
+
+    assert longest_mantissa("twin__step__relaxed__closed-form.csv") > 10
+    assert longest_mantissa("twin__step__unconstrained__closed-form.csv") <= 10
+    other = pd.read_csv(folder / "trajectories" / "twin__step__unconstrained__closed-form.csv")
+    assert "log_q1" not in other
+    metrics = pd.read_csv(folder / "metrics.csv").set_index("controller")
+    assert metrics.loc["relaxed", "arithmetic"] == "exact"
+    assert len(str(metrics.loc["relaxed", "law_key"])) == 12
+    assert metrics.loc["relaxed", "sensitivity_gain"] >= 0
+    assert pd.isna(metrics.loc["unconstrained", "arithmetic"])
+    assert pd.isna(metrics.loc["unconstrained", "sensitivity_gain"])
