@@ -383,11 +383,11 @@ def sensitivity(nominal: Trajectory, shifted: Trajectory) -> dict[str, float]:
     much, so two numeric paths of the law that differ by ~1e-16 x gain differ by the law's
     own sensitivity; by much more, one of them is wrong."""
     steps = min(nominal.steps, shifted.steps)
-    du = np.abs(nominal.u[:steps] - shifted.u[:steps]).max(axis=1, initial=0.0)
-    dy = np.abs(nominal.y[:steps] - shifted.y[:steps]).max(axis=1, initial=0.0)
-    separation = np.nan_to_num(np.maximum(du, dy), nan=math.inf)
     if steps == 0:
         return {"sensitivity_gain": math.nan, "lyapunov_per_s": math.nan}
+    du = np.abs(nominal.u[:steps] - shifted.u[:steps]).max(axis=1)
+    dy = np.abs(nominal.y[:steps] - shifted.y[:steps]).max(axis=1)
+    separation = np.nan_to_num(np.maximum(du, dy), nan=math.inf)
     k = int(np.argmax(separation))
     gain = float(separation[k] / SENSITIVITY_DELTA)
     t = float(nominal.t[k])

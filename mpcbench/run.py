@@ -25,6 +25,7 @@ from hashlib import sha256
 import numpy as np
 
 from mpcbench import solvers
+from mpcbench.controllers.base import Controller
 from mpcbench.controllers.types import TYPES, ControllerSpec
 from mpcbench.errors import CompilerUnavailable, InputError
 from mpcbench.executors import POLL_S, Executor, Pool
@@ -321,7 +322,7 @@ def run_one(item: RunItem, on_step: Callable[[int], None] | None = None) -> RunR
         row["avoidable_viol_steps_y"] = avoidable_violation_steps(trajectory, controller.N)
         parameters = controller.parameters()
         row |= arithmetic_columns(parameters)
-        row |= _sensitivity(item, noise)
+        row |= _sensitivity(item, noise, trajectory, parameters)
         return RunResult(scenario.name, spec, row, trajectory, parameters, "", item, recorded)
     except Exception as exc:  # a failing run is recorded and the study goes on
         LOG.debug("%s", traceback.format_exc(limit=3))
@@ -331,28 +332,33 @@ def run_one(item: RunItem, on_step: Callable[[int], None] | None = None) -> RunR
 RECORDED = "%Y-%m-%dT%H:%M:%SZ"
 
 
-def _sensitivity(item: RunItem, noise: np.ndarray) -> dict[str, float]:
+def _sensitivity(
+    item: RunItem, noise: np.ndarray, run: Trajectory, parameters: dict[str, object]
+) -> dict[str, float]:
     """The sensitivity columns (mpcbench.metrics.sensitivity) for a type that has an exact
-    law (ControllerType.exact_law): two untimed closed loops of it after the run."""
+    law (ControllerType.exact_law): its closed loops from x0 and from x0 shifted, untimed,
+    after the run. When the run already was that law (same parameters), it is the first
+    loop."""
     exact_law = TYPES[item.controller.type].exact_law
     if exact_law is None:
         return {}
     spec, scenario = exact_law(item.controller), item.scenario
-    loops = []
-    for shift in (0.0, SENSITIVITY_DELTA):
-        shifted = replace(scenario, x0=scenario.x0 + shift)
+
+    def loop(x0: np.ndarray, law: Controller) -> Trajectory:
         with sigint_held():
-            loops.append(
-                simulate(
-                    item.plant,
-                    shifted,
-                    spec.build(item.plant),
-                    item.simulated,
-                    noise_std=noise,
-                    noise_seed=item.noise_seed,
-                )
+            return simulate(
+                item.plant,
+                replace(scenario, x0=x0),
+                law,
+                item.simulated,
+                noise_std=noise,
+                noise_seed=item.noise_seed,
             )
-    return sensitivity(*loops)
+
+    first = spec.build(item.plant)
+    nominal = run if first.parameters() == parameters else loop(scenario.x0, first)
+    shifted = loop(scenario.x0 + SENSITIVITY_DELTA, spec.build(item.plant))
+    return sensitivity(nominal, shifted)
 
 
 def arithmetic_columns(parameters: dict[str, object]) -> dict[str, str]:

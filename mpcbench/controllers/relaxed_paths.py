@@ -290,19 +290,19 @@ class Compiled:
     def _solve_again(self, x: np.ndarray, w_tilde: np.ndarray) -> tuple[np.ndarray, str] | None:
         """The step's input by another solver where the C answer is not trusted, or None."""
         path = self._path
-        values = path.weights.tolist()  # 4 numbers: cheaper than two numpy reductions
-        top, low = max(values), min(values)
-        if self._log:
-            if not defined(values, top):  # the NaN input stands
+        finite_u = math.isfinite(path.u.dot(path.u))
+        if not self._log:  # double: a non-finite input with finite weights, by the dense path
+            if finite_u or not np.isfinite(path.weights).all():
                 return None
-            if top - low <= FAST_SPREAD and math.isfinite(path.u.dot(path.u)):
-                return None
-            log_q, log_r = path.q, path.r
-            u = self._stiff.plan(log_q, log_r, x, path.u_km2, w_tilde)[: path.plant.nu]
-            return u, "ill-conditioned"  # u_km2: u(k-1), the history already shifted
-        if math.isfinite(path.u.dot(path.u)) or not math.isfinite(top + low):
+            return self._dense.solve(path.q, path.r, x, path.u_km2, w_tilde)
+        values = path.weights.tolist()  # nr + nu numbers: cheaper than numpy reductions
+        top = max(values)
+        if not defined(values, top):  # the NaN input stands
             return None
-        return self._dense.solve(path.q, path.r, x, path.u_km2, w_tilde)
+        if top - min(values) <= FAST_SPREAD and finite_u:
+            return None
+        u = self._stiff.plan(path.q, path.r, x, path.u_km2, w_tilde)[: path.plant.nu]
+        return u, "ill-conditioned"  # u_km2: u(k-1), the history already shifted
 
     def answer(self) -> PathAnswer:
         p = self._path

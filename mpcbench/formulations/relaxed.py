@@ -199,8 +199,9 @@ def _weight_terms(nr: int, nu: int, reading: Reading) -> tuple[list[ca.SX], ca.S
     return inputs, c_out, sigma, r
 
 
-WEIGHT_INPUTS = ["y", "y_prev", "u_km1", "u_km2", "u_km3", "w", "ymin", "ymax", "umin", "umax"]
-WEIGHT_INPUTS += ["alpha"]
+WEIGHT_INPUTS = [
+    *("y", "y_prev", "u_km1", "u_km2", "u_km3", "w", "ymin", "ymax", "umin", "umax", "alpha")
+]
 
 
 def weights_function(nr: int, nu: int, reading: Reading) -> ca.Function:
