@@ -16,12 +16,16 @@ from test_constrained import _output_bound_scenario, _run
 from test_formulation import make_plant
 from test_statuses import ZeroInput
 
+from mpcbench.activity import QPActivity
 from mpcbench.controllers.relaxed import ConstantWeightMPC
+from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
 from mpcbench.metrics import avoidable_violation_steps, run_metrics
 from mpcbench.plants import get_plant
+from mpcbench.qp import QPStep, Solution
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
 from mpcbench.studyfile import load_study
+from mpcbench.verdict import ACTIVE_SHARE
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 BINDING = {
@@ -43,7 +47,7 @@ def test_new_scenarios_make_output_bounds_bind(file: str, scenario: str) -> None
     N, q = spec.settings["N"], spec.settings["q"]
     row = run_metrics(_run(study.plant, sc, "alamir", N, q, "quadprog"))
     assert row["status"] == "ok" and row["failed_steps"] == 0
-    assert row["active_y_steps"] >= 0.10 * row["steps"]
+    assert row["active_y_steps"] >= ACTIVE_SHARE * row["steps"]  # they matter to the verdict
     # The unconstrained plan of the same cost crosses an output bound somewhere too.
     assert row["plan_breaks_y_steps"] > 0
 
@@ -106,3 +110,36 @@ def test_avoidable_violations_by_hand() -> None:
         assert run_metrics(traj)["viol_steps_y"] == 2  # rows 0 and 1 (y = 3, 1.5)
         counts.append(avoidable_violation_steps(traj, 1))
     assert counts == [0, 1]
+
+
+def _one_step_activity() -> QPActivity:
+    """Condensed constrained MPC of x+ = 0.5 x + u, y = x at N = 1: one input move z = u,
+    one output row y(1) = 0.5 x + u (A = [[1]]), and the input bound as the box."""
+    plant = make_plant(np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]))
+    formulation = alamir_condensed(plant, AlamirSettings.checked(plant, 1, [1.0], [1.0]))
+    return QPActivity(plant, formulation)
+
+
+@pytest.mark.parametrize(
+    ("f", "dual", "active"),
+    [(1.0, 2.0e-9, False), (1.0, 2.02e-9, True), (3.0, 3.9e-9, False), (3.0, 4.1e-9, True)],
+)
+def test_a_constraint_is_active_from_a_multiplier_above_1e_9_times_1_plus_f(
+    f: float, dual: float, active: bool
+) -> None:
+    # z = 1 sits on the output row's upper bound 1 and on the input box's upper bound 1.
+    # A multiplier marks it active when |dual| > 1e-9 (1 + max |f|): 2e-9 for f = 1
+    # (2e-9 itself is not above it), 4e-9 for f = 3. A threshold of 1e-8 or 1e-10, >= for
+    # >, or a scale without |f| flips one of these.
+    activity = _one_step_activity()
+    z = np.array([1.0])
+    at_row = QPStep(
+        np.array([f]), np.array([-1.0]), np.array([1.0]), np.array([-5.0]), np.array([5.0])
+    )
+    on_row = Solution(True, z, y=np.array([dual]), z=np.zeros(1))
+    assert activity.active(at_row, on_row) == (active, False)
+    at_box = QPStep(
+        np.array([f]), np.array([-5.0]), np.array([5.0]), np.array([-5.0]), np.array([1.0])
+    )
+    on_box = Solution(True, z, y=np.zeros(1), z=np.array([dual]))
+    assert activity.active(at_box, on_box) == (False, active)

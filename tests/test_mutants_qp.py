@@ -7,9 +7,6 @@ import numpy as np
 import pytest
 
 from mpcbench.qp import (
-    COMPLEMENTARITY_TOL,
-    DUAL_TOL,
-    PRIMAL_TOL,
     QPShape,
     QPStep,
     Solution,
@@ -176,10 +173,17 @@ def test_without_both_duals_only_the_primal_check_decides(
     assert np.isnan(check.dual) and np.isnan(check.complementarity)
 
 
-def test_a_primal_residual_at_its_tolerance_passes() -> None:
-    # x = 1e-6 above ub = 0; scale_p = 1 + 0: exactly PRIMAL_TOL.
+# Each tolerance of check_solution on both sides of its edge, with the limits worked out
+# by hand (not from the constants): a looser or tighter tolerance of any plausible size,
+# < for <=, or a dropped test fails one side.
+
+
+@pytest.mark.parametrize(("x", "ok"), [(1e-6, True), (1.01e-6, False)])
+def test_the_primal_limit_is_1e_6_for_bounds_of_zero(x: float, ok: bool) -> None:
+    # x above ub = 0, no duals (only the primal check decides); scale_p = 1 + 0 = 1, so
+    # the limit is 1e-6: 1e-6 passes (<=), 1.01e-6 does not.
     shape, data = one_box([[1]], [0], [-INF], [0])
-    assert check_solution(shape, data, Solution(True, np.array([PRIMAL_TOL]))).ok
+    assert check_solution(shape, data, Solution(True, np.array([x]))).ok is ok
 
 
 def test_the_primal_tolerance_grows_with_the_bounds() -> None:
@@ -191,25 +195,30 @@ def test_the_primal_tolerance_grows_with_the_bounds() -> None:
     assert oks == [True, False]
 
 
-def test_a_dual_residual_at_its_tolerance_passes() -> None:
-    # H = I, x = 0, f = [e, 1], z = [0, -1] (x1 = 0 on its lower bound 0): stationarity
-    # residuals |e|, |1 - 1| = 0; scale_d = 1 + max(e, 1, 1) = 2; so e = DUAL_TOL * 2 is
-    # exactly the limit. Complementarity: z1 has gap 0; primal 0.
-    e = DUAL_TOL * 2.0
+@pytest.mark.parametrize(("e", "ok"), [(2e-5, True), (2.02e-5, False)])
+def test_the_stationarity_limit_is_1e_5_times_the_dual_scale(e: float, ok: bool) -> None:
+    # H = I, x = 0, f = [e, 1], z = [0, -1] (x2 = 0 on its lower bound 0): stationarity
+    # residuals |e| and |1 - 1| = 0; scale_d = 1 + max(|H x|, |f|, |z|) = 1 + 1 = 2, so
+    # the limit is 2e-5: e = 2e-5 passes, 2.02e-5 does not. Primal 0, complementarity 0
+    # (z2 on a bound with gap 0), so stationarity alone decides.
     shape, data = one_box([[1, 0], [0, 1]], [e, 1], [-INF, 0], [INF, INF])
     solution = Solution(True, np.zeros(2), np.zeros(0), np.array([0.0, -1.0]))
     check = check_solution(shape, data, solution)
-    assert (check.dual, check.ok) == (e, True)
+    assert (check.primal, check.dual, check.complementarity) == (0.0, e, 0.0)
+    assert check.ok is ok
 
 
-def test_a_complementarity_at_its_tolerance_passes() -> None:
-    # x = -2e-6 below ub = 0 with z = 1 on that bound: complementarity 1 * 2e-6;
-    # scale_c = (1 + 1) * (1 + 0) = 2, limit COMPLEMENTARITY_TOL * 2 = 2e-6: exactly.
-    # f = -(x + z) makes H x + f + z = 0 (H = 1) up to rounding.
-    x, z = -2e-6, 1.0
+@pytest.mark.parametrize(("x", "ok"), [(-2e-6, True), (-2.02e-6, False)])
+def test_the_complementarity_limit_is_1e_6_times_its_scale(x: float, ok: bool) -> None:
+    # x below ub = 0 with z = 1 pushing on that bound: complementarity 1 * |x|;
+    # scale_c = (1 + max |z|) (1 + max |bound|) = 2 * 1 = 2, so the limit is 2e-6:
+    # x = -2e-6 passes, -2.02e-6 does not. f = -(x + z) makes H x + f + z = 0 (H = 1) up
+    # to rounding, and x is inside its bound: complementarity alone decides.
+    z = 1.0
     shape, data = one_box([[1]], [-(x + z)], [-INF], [0])
     check = check_solution(shape, data, Solution(True, np.array([x]), np.zeros(0), np.array([z])))
-    assert (check.complementarity, check.ok) == (COMPLEMENTARITY_TOL * 2, True)
+    assert check.primal == 0.0 and check.dual <= 1e-15
+    assert (check.complementarity, check.ok) == (-x, ok)
 
 
 def test_in_buffer_views_only_the_first_3n_plus_2m_entries() -> None:

@@ -17,9 +17,11 @@ The properties:
 3. no metric of a completed closed-loop run is NaN, except the columns documented as
    NaN ("does not apply to this law"; no step to range over), listed with the reason.
 
-Examples are derandomized (the same examples on every machine and every run), so a
-failure in CI reproduces locally. CasADi builds dominate the time: horizons and example
-counts are small, and builds are cached per (plant, N, ...) across examples.
+Examples are derandomized and independent of what else the process imported (the
+fixture `same_examples_everywhere`), so every machine, run and worker draws the same
+examples, and a failure in CI reproduces locally. CasADi builds dominate the time:
+horizons and example counts are small, and builds are cached per (plant, N, ...) across
+examples.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from functools import cache
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, event, given, settings
+from hypothesis import HealthCheck, assume, event, example, given, settings
 from hypothesis import strategies as st
 from test_formulation import make_plant
 
@@ -52,6 +54,30 @@ PROPERTY_SETTINGS = {
     "database": None,
     "suppress_health_check": [HealthCheck.too_slow, HealthCheck.filter_too_much],
 }
+DBL_MAX = float(np.finfo(float).max)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def same_examples_everywhere():
+    """Hypothesis draws about 5 % of its numbers from the constants written in every
+    local module in sys.modules (mpcbench's, a user plant file's, a generated solver's).
+    Which of those a pytest-xdist worker has imported depends on the tests it ran before,
+    so with `derandomize` alone the examples still changed from run to run: one run drew
+    u(k-2) = -5e-324 and failed, the next did not. Here that pool is empty, so the
+    examples depend on the strategies alone. The hook is internal to Hypothesis: where a
+    version has no such pool, there is nothing to pin."""
+    from hypothesis.internal.conjecture import providers
+
+    if not hasattr(providers, "_get_local_constants"):
+        yield
+        return
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(providers, "_get_local_constants", providers.Constants)
+        providers.CONSTANTS_CACHE.cache.clear()
+        yield
+    providers.CONSTANTS_CACHE.cache.clear()
+
+
 QP_BACKENDS = ["quadprog"] + (["osqp"] if is_installed("osqp") else [])
 LOG_MAX = math.log(np.finfo(float).max)
 """ln of the largest double (~709.78): exp overflows to inf above it."""
@@ -123,10 +149,11 @@ def _distance(v: np.ndarray, lo: np.ndarray, hi: np.ndarray, guarded: bool, eps:
 
 
 def _reference(name: str, data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Eqs. 18-21 written again in numpy (inf where a literal distance is zero):
-    `log_q` = ln q per output (sigma c for 'exp-product', sigma + ln c for
-    'exp-times-c'), `overflow` the largest exponent the code's exp or product meets
-    (q is +inf in floating point once it passes ln DBL_MAX), and r."""
+    """Eqs. 18-21 written again in numpy, in double: c = 1/d is +inf where a literal
+    distance d is zero or below 1/DBL_MAX ~ 5.6e-309 (a subnormal), and sigma where
+    |y^ - w| / d passes DBL_MAX. `log_q` = ln q per output (sigma c for 'exp-product',
+    sigma + ln c for 'exp-times-c'), `overflow` the largest exponent the code's exp or
+    product meets (q is +inf in floating point once it passes ln DBL_MAX), and r."""
     reading = READINGS[name][0]
     guarded = reading.distance == "guarded"
     y_hat = 2 * data["y"] - data["y_prev"]
@@ -134,7 +161,7 @@ def _reference(name: str, data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     du_hat, du_prev = data["u1"] - data["u2"], data["u2"] - data["u3"]
     if reading.previous_increment == "same-increment":
         du_prev = du_hat
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         c = 1 / _distance(u_hat, data["umin"], data["umax"], guarded, reading.guard_eps)
         d_y = _distance(y_hat, data["ymin"], data["ymax"], guarded, reading.guard_eps)
         sigma = data["alpha"] + np.abs(y_hat - data["w"]) / d_y
@@ -210,8 +237,25 @@ def _evaluate(name: str, nr: int, nu: int, data: dict[str, np.ndarray]):
     return np.array(q, dtype=float).reshape(-1), np.array(r, dtype=float).reshape(-1)
 
 
+SUBNORMAL_DISTANCE = (
+    "exp-times-c",
+    1,
+    1,
+    {
+        **{k: np.array([v]) for k, v in (("y", 0.5), ("y_prev", 0.5), ("w", 0.2))},
+        **{k: np.array([v]) for k, v in (("ymin", -1.0), ("ymax", 1.0), ("umin", 0.0))},
+        **{k: np.array([v]) for k, v in (("umax", 1.0), ("u1", 0.0), ("u2", -5e-324))},
+        "u3": np.array([0.0]),
+        "alpha": np.array(1.0),
+    },
+)
+"""u^ = 2 * 0 - (-5e-324) = 5e-324 above umin = 0: a nonzero distance whose 1/d overflows
+(the example a worker once drew from Hypothesis' pool of constants)."""
+
+
 @settings(max_examples=1000, **PROPERTY_SETTINGS)
 @given(weight_data())
+@example(SUBNORMAL_DISTANCE)
 def test_relaxed_weights_are_what_the_reading_guarantees(case) -> None:
     """For every named reading, at outputs and inputs inside, near (under guard_eps), on
     and outside the bounds, q and r are never NaN and always > 0, and:
@@ -255,10 +299,15 @@ def test_relaxed_weights_are_what_the_reading_guarantees(case) -> None:
         assert np.all(np.isfinite(r)) and np.all(expected["c"] <= 1 / reading.guard_eps)
         assert np.all(np.isfinite(expected["overflow"])), expected
     else:
+        # Infinite where 1/d overflows: d = 0 on a bound, or 0 < d < 1/DBL_MAX (a
+        # subnormal distance: u(k-1) = 0, u(k-2) = -5e-324 against a bound at 0).
         y_hat = 2 * data["y"] - data["y_prev"]
         u_hat = 2 * data["u1"] - data["u2"]
-        on_y = (y_hat == data["ymin"]) | (y_hat == data["ymax"])
-        on_u = (u_hat == data["umin"]) | (u_hat == data["umax"])
+        d_y = np.minimum(np.abs(y_hat - data["ymin"]), np.abs(y_hat - data["ymax"]))
+        d_u = np.minimum(np.abs(u_hat - data["umin"]), np.abs(u_hat - data["umax"]))
+        with np.errstate(over="ignore"):  # d_y * DBL_MAX overflows for d_y > 1: no inf there
+            on_y = (d_y == 0) | (np.abs(y_hat - data["w"]) > d_y * DBL_MAX)
+        on_u = d_u < 1 / DBL_MAX
         assert np.all(np.isinf(r) == on_u), (r, on_u)
         on_u_out = on_u if reading.c_rule == "paired" else np.full(nr, on_u.any())
         assert np.all(np.isinf(expected["overflow"]) == (on_y | on_u_out)), expected

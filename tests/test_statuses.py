@@ -155,9 +155,13 @@ def test_slow_verification_stays_outside_the_timed_window(monkeypatch, family: s
     slow = simulate(plant, sc, build(), warmup_steps=2)
     fast_row, slow_row = run_metrics(fast), run_metrics(slow)
     assert slow_row["verify_us_median"] >= SLEEP_S * 1e6
-    # Same inputs, and the window stays far below one sleep (it would be >= 2000 us).
+    # Same inputs, and the window stays below one sleep. A sleep inside the window would
+    # add 2000 us to every step, so its median would be at least 2000 us however fast the
+    # machine; without it the window is some 20-100 us here. (A bound relative to the
+    # fast run's window failed under load: two timed runs compared with each other.)
     np.testing.assert_array_equal(fast.u, slow.u)
-    assert slow_row["step_us_median"] < min(500.0, 3 * fast_row["step_us_median"] + 50.0)
+    assert fast_row["step_us_median"] < SLEEP_S * 1e6
+    assert slow_row["step_us_median"] < SLEEP_S * 1e6
 
 
 # --- figures -------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ from test_executors import STUDY
 from mpcbench.cli import main
 from mpcbench.errors import InputError
 from mpcbench.kinds import sweep
-from mpcbench.run import RunOptions
+from mpcbench.run import RunOptions, RunResult
 from mpcbench.studyfile import read_file
 
 
@@ -100,3 +100,40 @@ def test_bad_axes_are_refused_before_any_run(tmp_path: Path, grid: str, message:
     with pytest.raises(InputError, match="sweep") as error:
         _load(tmp_path, f"[[grids]]\n{grid}\n")
     assert message in str(error.value)
+
+
+def _result(item, status: str, iae: tuple[float, float]) -> RunResult:
+    """A run of `item` whose metrics row is written by hand."""
+    row = {"solver": item.controller.solver or "closed-form", "status": status, "steps": 15}
+    row |= {"max_viol_y": 0.0, "max_viol_u": 0.0, "iae_y1": iae[0], "iae_y2": iae[1]}
+    return RunResult(item.scenario.name, item.controller, row, None, {}, item=item)
+
+
+def test_outcome_rules_bounded_within_bounds_and_relative_cost(tmp_path: Path) -> None:
+    """The rules of runs.csv and the sweep table (docs/studies.md), on hand-written rows:
+    `bounded` is ok or violated (every step done with a finite law), `within_bounds` only
+    ok; relative_cost is the mean over outputs of IAE / the baseline's IAE (alamir, the
+    first constrained controller, nominal here), over the outputs where the baseline's IAE
+    is above 0, and empty for a run that is not bounded."""
+    spec = _load(tmp_path, '[[grids]]\n"relaxed.alpha" = [2.0, 5.0, 8.0, 11.0]\n')
+    items = sweep.items(spec, RunOptions())
+    nominal = {i.controller.name: i for i in items if dict(i.tags)["grid"] == 0}
+    swept = [i for i in items if dict(i.tags)["grid"] == 1]
+    assert [i.controller.name for i in swept] == ["relaxed"] * 4
+    # Baseline IAE (2, 0): the second output's ratio is undefined and left out.
+    results = [_result(nominal["alamir"], "ok", (2.0, 0.0))]
+    results.append(_result(nominal["relaxed"], "ok", (3.0, 5.0)))
+    cases = [("ok", (1.0, 9.0)), ("violated", (5.0, 1.0)), ("law-failed", (1.0, 1.0))]
+    cases.append(("diverged", (1.0, 1.0)))
+    results += [_result(i, s, iae) for i, (s, iae) in zip(swept, cases, strict=True)]
+    frame = sweep.runs_frame(spec, results)
+    assert frame["bounded"].tolist() == [True, True, True, True, False, False]
+    assert frame["within_bounds"].tolist() == [True, True, True, False, False, False]
+    # 2 / 2 = 1; 3 / 2 = 1.5; 1 / 2 = 0.5; 5 / 2 = 2.5; not bounded: NaN.
+    cost = frame["relative_cost"].tolist()
+    assert cost[:4] == [1.0, 1.5, 0.5, 2.5] and np.isnan(cost[4:]).all()
+    table = sweep.sweep_table(spec, frame).frame.set_index(["grid", "controller"])
+    row = table.loc[(1, "relaxed")]
+    assert row["statuses"] == "diverged 1, law-failed 1, ok 1, violated 1"
+    assert (row["bounded_share"], row["within_bounds_share"]) == (0.5, 0.25)
+    assert row["relative_cost_median"] == 1.5  # median of 0.5 and 2.5

@@ -42,6 +42,12 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "formulations": ("mpcbench.formulations.*",),
     "fastpaths": ("mpcbench.fastpaths.*",),
     "controllers": ("mpcbench.controllers.*",),
+    "judge": (
+        "mpcbench.verdict.*",
+        "mpcbench.activity.*",
+        "mpcbench.tolerance.*",
+        "mpcbench.store.*",
+    ),
 }
 """Group name -> mutmut mutant-name globs (module paths)."""
 
