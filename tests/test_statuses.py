@@ -203,3 +203,25 @@ def test_a_figure_that_cannot_be_drawn_loses_no_table(tmp_path: Path) -> None:
     assert "Figures that could not be drawn" in summary and "ValueError" in summary
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["figure_failures"][0][0] == "one__s__overlay.png"
+
+
+@pytest.mark.parametrize(("x0", "diverged"), [(2000.0, False), (2001.0, True)])
+def test_a_run_diverges_above_1000_times_the_scenario_scale(x0: float, diverged: bool) -> None:
+    # a = 1, u = 0: y = x0 at every step. The scale is max(1, |w| = 0, bounds 2) = 2, so
+    # the limit is 2000: y = 2000 completes (violated: far above ymax), y = 2001 stops at
+    # step 0. A factor of 1e4 or 500, or >= for >, flips one of the two.
+    plant = one_state(1.0)  # Ts = 1 s: 5 steps
+    sc = Scenario.from_changes(
+        "s",
+        plant,
+        5.0,
+        [(0.0, [0.0])],
+        [(0.0, {"ymin": [-2.0], "ymax": [2.0], "umin": [-1.0], "umax": [1.0]})],
+        x0=[x0],
+    )
+    traj = simulate(plant, sc, ZeroInput())
+    if diverged:
+        assert (traj.run_status, traj.stop_step) == ("diverged", 0)
+        assert "output left 1000 x the scenario scale at step 0" in traj.message
+    else:
+        assert (traj.run_status, traj.steps) == ("violated", 5)
