@@ -90,7 +90,9 @@ class RunStore:
         self._lock = lock
 
     def close(self) -> None:
-        """Release the folder's lock."""
+        """Release the folder's lock and remove what killed writers left."""
+        if self.folder is None:
+            return
         if self._lock is not None:
             self._lock.close()
             self._lock = None

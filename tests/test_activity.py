@@ -16,10 +16,14 @@ from test_constrained import _output_bound_scenario, _run
 from test_formulation import make_plant
 from test_statuses import ZeroInput
 
-from mpcbench.activity import QPActivity
+from mpcbench.activity import PlanCheck, QPActivity, bound_rows
+from mpcbench.controllers.base import Bounds
 from mpcbench.controllers.relaxed import ConstantWeightMPC
 from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
+from mpcbench.formulations.alamir_sparse import alamir_sparse
+from mpcbench.formulations.wang import WangSettings, wang_delta_u
 from mpcbench.metrics import avoidable_violation_steps, run_metrics
+from mpcbench.model import Plant
 from mpcbench.plants import get_plant
 from mpcbench.qp import QPStep, Solution
 from mpcbench.scenario import Scenario
@@ -143,3 +147,78 @@ def test_a_constraint_is_active_from_a_multiplier_above_1e_9_times_1_plus_f(
     )
     on_box = Solution(True, z, y=np.zeros(1), z=np.array([dual]))
     assert activity.active(at_box, on_box) == (False, active)
+
+
+def _half() -> Plant:
+    return make_plant(np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]))
+
+
+@pytest.mark.parametrize(
+    ("build", "expected"),
+    [
+        # z = (u0, u1); rows y(1), y(2); the input bounds are the box.
+        (
+            lambda p: alamir_condensed(p, AlamirSettings.checked(p, 2, [1.0], [1.0])),
+            ([0, 1], [], [], [0, 1]),
+        ),
+        # Soft outputs: rows y + s >= ymin and y - s <= ymax per step; the slacks' box
+        # (s >= 0) is neither an output nor an input bound.
+        (
+            lambda p: alamir_condensed(
+                p, AlamirSettings.checked(p, 2, [1.0], [1.0], soft_outputs=True)
+            ),
+            ([0, 1, 2, 3], [], [], [0, 1]),
+        ),
+        # z = (u0, x1, v1, u1, x2); rows: dynamics (0), v1 = u0 (1), y(1) (2), dynamics
+        # (3), y(2) (4); the inputs u0, u1 are box entries 0 and 3.
+        (
+            lambda p: alamir_sparse(p, AlamirSettings.checked(p, 2, [1.0], [1.0])),
+            ([2, 4], [], [], [0, 3]),
+        ),
+        # Wang, N = 3, Nc = 2: z = (du0, du1); rows u(k) = u_p + du0, u(k+1) = u_p + du0 +
+        # du1 (inputs), then y(k+1..k+3) (outputs); the box bounds the increments only.
+        (
+            lambda p: wang_delta_u(p, WangSettings.checked(p, 3, [1.0], [1.0], 2, [-1.0], [1.0])),
+            ([2, 3, 4], [0, 1], [], []),
+        ),
+    ],
+    ids=["alamir", "alamir-soft", "alamir-sparse", "wang"],
+)
+def test_bound_rows_are_read_from_what_each_bound_depends_on(build, expected) -> None:
+    rows = bound_rows(build(_half()))
+    got = (rows.output_rows, rows.input_rows, rows.output_box, rows.input_box)
+    assert [v.tolist() for v in got] == [list(e) for e in expected]
+    assert all(v.dtype.kind == "i" for v in got)
+
+
+def test_activity_on_a_lower_bound_without_duals_and_for_a_non_finite_answer() -> None:
+    activity = _one_step_activity()
+    z = np.array([-1.0])  # on the output row's lower bound -1 and the input box's lower -1
+    at_lower = QPStep(
+        np.array([1.0]), np.array([-1.0]), np.array([1.0]), np.array([-1.0]), np.array([5.0])
+    )
+    # A negative multiplier pushes on a lower bound: active on both.
+    both = Solution(True, z, y=np.array([-0.5]), z=np.array([-0.5]))
+    assert activity.active(at_lower, both) == (True, True)
+    # Without duals, being at the bound decides; 0.01 inside it is not active.
+    assert activity.active(at_lower, Solution(True, z)) == (True, True)
+    assert activity.active(at_lower, Solution(True, np.array([-0.99]))) == (False, False)
+    # Past a bound counts as at it; a non-finite or missing answer is active nowhere.
+    assert activity.active(at_lower, Solution(True, np.array([-1.5]))) == (True, True)
+    for bad in (np.array([np.nan]), None):
+        assert activity.active(at_lower, Solution(True, bad)) == (False, False)  # type: ignore[arg-type]
+
+
+def test_a_plan_of_fewer_moves_holds_its_last_move() -> None:
+    # x+ = 0.5 x + u, y = x, N = 3, from x = 0 with the one move u = 1 held:
+    # y = 1, 1.5, 1.75. Against ymax = 1.6 the held plan breaks it at step 3 (1.75),
+    # while the plan (1, 0, 0) would give y = 1, 0.5, 0.25 and break nothing.
+    check = PlanCheck(_half(), 3)
+    bounds = Bounds(np.array([-5.0]), np.array([1.6]), np.array([-2.0]), np.array([2.0]))
+    assert check.crossings(np.zeros(1), np.array([1.0]), bounds) == (True, False)
+    assert check.crossings(np.zeros(1), np.array([1.0, 0.0, 0.0]), bounds) == (False, False)
+    # u = -3 below umin = -2 (its outputs -3, -4.5, -5.25 also pass ymin = -5).
+    assert check.crossings(np.zeros(1), np.array([-3.0]), bounds) == (True, True)
+    assert check.crossings(np.zeros(1), np.array([-2.0, -2.0, -2.0]), bounds) == (False, False)
+    # A non-finite plan breaks nothing: it is a law failure, counted as such.
+    assert check.crossings(np.zeros(1), np.array([np.inf]), bounds) == (False, False)

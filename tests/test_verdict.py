@@ -8,7 +8,7 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from mpcbench.verdict import plant_verdict
+from mpcbench.verdict import headline, plant_verdict
 
 
 def _row(controller: str, ctype: str, solver: str, scenario: str, **values: object) -> dict:
@@ -226,3 +226,114 @@ def test_speed_is_confirmed_from_a_ratio_of_50_inclusive(window_us: float, outco
     text = "\n".join(plant_verdict(_table(relaxed), nr=1))
     assert f"computes controls about 100x faster: {outcome}" in text
     assert "(claim ~100, confirmed from 50)" in text
+
+
+def test_the_whole_verdict_text_of_a_mixed_table() -> None:
+    """Every line of the verdict, word for word, worked out from the rules by hand.
+
+    Two outputs (total IAE = iae_y1 + iae_y2); scenarios `b` (given first) and `a`.
+    Constrained rows: alamir-sparse/hpipm first (50 us, active on 40 of 100 steps of
+    `b`), then alamir/quadprog (30 us, active on 15), alamir/daqp (10 us, the fastest
+    valid backend), wang/osqp (1 us, but a failed step on `b` and inaccurate steps on
+    `a`: not valid, so not the fastest). The reference is alamir/quadprog although
+    hpipm comes first: 15 % on `b`, 0 % on `a`, so the constraints matter on `b` only.
+    `relaxed`: IAE (1.1, 1.0) / (1, 1) = 1.05 on `b`, 1.2 / 1.0 on `a`; 0.1 us: 10 / 0.1
+    = 100. `relaxed-literal`: violates on `b` (IAE 0.5 of 1, 0.2 us: ratio 50), diverges
+    at step 40 of `a` (not timed, no ratio)."""
+    rows = []
+    for ctype, name, solver, us, by_scenario in (
+        ("alamir-sparse", "alamir-sparse", "hpipm", 50.0, {"b": {"active_y_steps": 40}}),
+        ("alamir", "alamir", "quadprog", 30.0, {"b": {"active_y_steps": 15}}),
+        ("alamir", "alamir", "daqp", 10.0, {"b": {"active_y_steps": 15}}),
+        ("wang", "wang", "osqp", 1.0, {"b": {"failed_steps": 1}, "a": {"inaccurate_steps": 2}}),
+    ):
+        for scenario in ("b", "a"):
+            iae = {
+                "iae_y1": 1.0 if scenario == "b" else 0.5,
+                "iae_y2": 1.0 if scenario == "b" else 0.5,
+            }
+            values = iae | {"step_us_median": us} | by_scenario.get(scenario, {})
+            rows.append(_row(name, ctype, solver, scenario, **values))
+    rows += [
+        _relaxed("b", iae_y1=1.1, iae_y2=1.0, step_us_median=0.1),
+        _relaxed("a", iae_y1=0.6, iae_y2=0.6, step_us_median=0.1),
+        _row(
+            "relaxed-literal",
+            "relaxed",
+            "closed-form",
+            "b",
+            status="violated",
+            iae_y1=0.5,
+            iae_y2=0.5,
+            viol_steps_y=3,
+            avoidable_viol_steps_y=2,
+            viol_steps_u=1,
+            step_us_median=0.2,
+        ),
+        _row(
+            "relaxed-literal",
+            "relaxed",
+            "closed-form",
+            "a",
+            status="diverged",
+            complete=False,
+            steps=40,
+            stop_step=40,
+            iae_y1=0.1,
+            iae_y2=0.1,
+            step_us_median=0.05,
+        ),
+    ]
+    table = pd.DataFrame(rows)
+    speed = "(that backend's window over this one: above 1 is faster)"
+    against = "against the fastest constrained backend (claim ~100, confirmed from 50)"
+    findings = (
+        "The fastest constrained backend is `alamir` on `daqp`, with a timed window of 10 µs "
+        "(median over scenarios of the run medians). "
+        "Share of steps with an active output constraint in constrained MPC: `a` 0 %, `b` 15 %; "
+        "the constraints matter (at least 10%) in 1 of 2 scenarios. "
+        "`relaxed` (`closed-form`): timed window 0.1 µs over 2 of 2 scenarios (those where the "
+        f"law completed), speed ratio 100 {speed}; total IAE relative to constrained MPC `b` "
+        "1.05, `a` 1.2; output violation steps 0 (0 where the hard-constrained problem was "
+        "feasible), input violation steps 0; status `b` ok, `a` ok. "
+        "`relaxed-literal` (`closed-form`): timed window 0.2 µs over 1 of 2 scenarios (those "
+        f"where the law completed), speed ratio 50 {speed}; total IAE relative to constrained "
+        "MPC `b` 0.5; output violation steps 3 (2 where the hard-constrained problem was "
+        "feasible), input violation steps 1; status `b` violated, `a` diverged at step 40 "
+        "(40/100 steps)."
+    )
+    relaxed, literal = "- `relaxed` (`closed-form`), ", "- `relaxed-literal` (`closed-form`), "
+    assert plant_verdict(table, nr=2) == [
+        findings,
+        "",
+        "Claims of the paper, judged from these tables (rules in docs/verdict.md):",
+        "",
+        relaxed + "respects the constraints without a QP: confirmed: status `ok` on all 1 "
+        "scenarios where the constraints matter.",
+        relaxed + "tracks as well as constrained MPC: confirmed: worst total IAE ratio 1.05 on "
+        "`b` (limit 1.1).",
+        relaxed + f"computes controls about 100x faster: confirmed: speed ratio 100 {against}.",
+        literal + "respects the constraints without a QP: refuted: 2 of 2 scenarios end "
+        "`diverged`, `violated` (3 output and 1 input violation steps).",
+        literal + "tracks as well as constrained MPC: confirmed: worst total IAE ratio 0.5 on "
+        "`b` (limit 1.1).",
+        literal + f"computes controls about 100x faster: confirmed: speed ratio 50 {against}.",
+        "",
+    ]
+    assert headline(table, nr=2) == (
+        "`relaxed` (`closed-form`): constraints confirmed, tracking confirmed, speed confirmed; "
+        "`relaxed-literal` (`closed-form`): constraints refuted, tracking confirmed, speed "
+        "confirmed"
+    )
+
+
+def test_with_every_constrained_run_failed_the_verdict_says_so() -> None:
+    # The only constrained runs have a failed step: no fastest backend, no reference.
+    rows = [_row("alamir", "alamir", "daqp", s, failed_steps=1) for s in ("b", "a")]
+    rows += [_relaxed(s) for s in ("b", "a")]
+    text = plant_verdict(pd.DataFrame(rows), nr=1)
+    assert text[0].startswith("No constrained MPC run completed without a failed step. `relaxed`")
+    assert text[-2].endswith(
+        "computes controls about 100x faster: not tested (no valid constrained run to compare "
+        "with)."
+    )
