@@ -64,6 +64,8 @@ def plant_verdict(rows: pd.DataFrame, nr: int) -> list[str]:
     if not sentences:
         return []
     lines = [" ".join(sentences), ""]
+    if not judged:
+        return lines
     lines += ["Claims of the paper, judged from these tables (rules in docs/verdict.md):", ""]
     lines += [f"- {label}, {claim}: {text}." for label, claims in judged for claim, text in claims]
     return lines + [""]
@@ -79,6 +81,11 @@ def _judge(
     relaxed = rows[rows["controller_type"] == "relaxed"]
     if relaxed.empty:
         return [], []
+    if "complete" not in rows:  # every run raised: a status, no metrics
+        return [
+            "No run of this plant produced metrics (every run raised: status `error`), "
+            "so no claim is judged."
+        ], []
     fastest, fastest_us = _fastest(constrained)
     reference = _reference(constrained) if len(constrained) else pd.DataFrame()
     mattered = _mattered(reference)
@@ -296,6 +303,8 @@ def _claims(
     window, ratio = _speed(runs, fastest_us)
     if math.isnan(window):
         third = "not tested (the law failed or stopped on every scenario)"
+    elif window <= 0:
+        third = "not tested (a timed window of 0 µs: below the clock's resolution)"
     elif math.isnan(ratio):
         third = "not tested (no valid constrained run to compare with)"
     else:

@@ -21,6 +21,7 @@ from mpcbench.controllers.base import Bounds
 from mpcbench.controllers.relaxed import ConstantWeightMPC
 from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
 from mpcbench.formulations.alamir_sparse import alamir_sparse
+from mpcbench.formulations.qp import PARAMETERS
 from mpcbench.formulations.wang import WangSettings, wang_delta_u
 from mpcbench.metrics import avoidable_violation_steps, run_metrics
 from mpcbench.model import Plant
@@ -222,3 +223,120 @@ def test_a_plan_of_fewer_moves_holds_its_last_move() -> None:
     assert check.crossings(np.zeros(1), np.array([-2.0, -2.0, -2.0]), bounds) == (False, False)
     # A non-finite plan breaks nothing: it is a law failure, counted as such.
     assert check.crossings(np.zeros(1), np.array([np.inf]), bounds) == (False, False)
+
+
+def test_a_multiplier_counts_against_1e_9_when_f_is_zero() -> None:
+    # f = 0: the threshold is 1e-9 (1 + 0); 1.01e-9 marks the row active, 0.99e-9 does
+    # not. (A scale floored at 1 + 1 would leave 1.01e-9 inactive.)
+    activity = _one_step_activity()
+    step = QPStep(np.zeros(1), np.array([-1.0]), np.array([1.0]), np.array([-5.0]), np.array([5.0]))
+    for dual, active in ((1.01e-9, True), (0.99e-9, False)):
+        on_row = Solution(True, np.array([1.0]), y=np.array([dual]), z=np.zeros(1))
+        assert activity.active(step, on_row) == (active, False)
+
+
+def test_a_multiplier_on_a_row_away_from_its_bound_is_not_active() -> None:
+    # z = 0 is 1 away from both row bounds: a large multiplier there (an inaccurate
+    # answer) does not make the row active; being at the bound is required as well.
+    activity = _one_step_activity()
+    step = QPStep(np.zeros(1), np.array([-1.0]), np.array([1.0]), np.array([-5.0]), np.array([5.0]))
+    assert activity.active(step, Solution(True, np.zeros(1), y=np.ones(1), z=np.ones(1))) == (
+        False,
+        False,
+    )
+
+
+@pytest.mark.parametrize(
+    ("z", "at"),
+    [
+        # Bound 3: within 1e-6 (1 + 3) = 4e-6 of it counts as at it, on either side.
+        (3.0 - 3e-6, True),
+        (3.0 - 5e-6, False),
+        # Bound 0: within exactly 1e-6 still counts (<=).
+        (-1e-6, True),
+        (-1.01e-6, False),
+    ],
+)
+def test_at_a_bound_means_within_the_violation_tolerance_inside(z: float, at: bool) -> None:
+    activity = _one_step_activity()
+    hi = 3.0 if z > 1 else 0.0
+    upper = QPStep(
+        np.zeros(1), np.array([-10.0]), np.array([hi]), np.array([-10.0]), np.array([10.0])
+    )
+    assert activity.active(upper, Solution(True, np.array([z]))) == (at, False)
+    lower = QPStep(
+        np.zeros(1), np.array([-hi]), np.array([10.0]), np.array([-10.0]), np.array([10.0])
+    )
+    assert activity.active(lower, Solution(True, np.array([-z]))) == (at, False)
+
+
+def test_an_input_row_needs_its_multiplier_too() -> None:
+    # Wang, N = 3, Nc = 2, z = (du0, du1) = (1, 0) with u_p = 0: row 0 is u(k) = du0 = 1,
+    # at its upper bound umax = 1; y rows far from their bounds. A zero multiplier on
+    # that row leaves it inactive, a multiplier of 0.5 makes it active.
+    plant = _half()
+    form = wang_delta_u(plant, WangSettings.checked(plant, 3, [1.0], [1.0], 2, [-5.0], [5.0]))
+    activity = QPActivity(plant, form)
+    inf = np.full(5, 10.0)
+    step = QPStep(
+        np.zeros(2),
+        np.concatenate([[-1.0, -1.0], -inf[2:]]),
+        np.concatenate([[1.0, 1.0], inf[2:]]),
+        np.full(2, -5.0),
+        np.full(2, 5.0),
+    )
+    z = np.array([1.0, 0.0])
+    for dual, active in ((0.0, False), (0.5, True)):
+        y = np.array([dual, 0.0, 0.0, 0.0, 0.0])
+        assert activity.active(step, Solution(True, z, y=y, z=np.zeros(2))) == (False, active)
+
+
+def test_the_unconstrained_plan_keeps_the_rows_pinned_at_this_step() -> None:
+    # N = 1: the plan minimises 1/2 H z^2 + f z, so z = -f / H, unless the output row is
+    # pinned (lower == upper == 0.3), when z = 0.3 (A = [[1]]). The
+    # pinned set changes between calls: the plan follows it both ways.
+    activity = _one_step_activity()
+    H = float(activity.formulation.shape.H[0, 0])
+    free = QPStep(
+        np.array([1.0]), np.array([-1.0]), np.array([1.0]), np.array([-5.0]), np.array([5.0])
+    )
+    pinned = QPStep(
+        np.array([1.0]), np.array([0.3]), np.array([0.3]), np.array([-5.0]), np.array([5.0])
+    )
+    u_prev = np.zeros(1)
+    assert activity.unconstrained_plan(free, u_prev).tolist() == pytest.approx([-1.0 / H])
+    assert activity.unconstrained_plan(pinned, u_prev).tolist() == pytest.approx([0.3])
+    assert activity.unconstrained_plan(free, u_prev).tolist() == pytest.approx([-1.0 / H])
+
+
+def test_the_sparse_unconstrained_plan_is_the_condensed_one() -> None:
+    # The same cost written condensed (inputs only) and sparse (states as variables, the
+    # dynamics as equality rows): the same unconstrained plan, from the condensed closed
+    # form -H^-1 f, when the dynamics rows are kept as equalities.
+    plant = _half()
+    settings = AlamirSettings.checked(plant, 2, [1.0], [1.0])
+    condensed = QPActivity(plant, alamir_condensed(plant, settings))
+    sparse = QPActivity(plant, alamir_sparse(plant, settings))
+    values = {"x": [0.4], "x_prev": [0.4], "u_prev": [0.0], "w": [1.0, 1.0]}
+    values |= {"ymin": [-9.0], "ymax": [9.0], "umin": [-9.0], "umax": [9.0]}
+    params = [np.array(values[name]) for name in PARAMETERS]
+    plans = []
+    for activity in (condensed, sparse):
+        data = activity.formulation.step_data()(*params)
+        plans.append(activity.unconstrained_plan(data, np.zeros(1)).copy())
+    H, f = condensed.formulation.shape.H, condensed.formulation.step_data()(*params).f
+    np.testing.assert_allclose(plans[0], -np.linalg.solve(H, f), rtol=1e-12)
+    np.testing.assert_allclose(plans[1], plans[0], rtol=1e-9, atol=1e-12)
+
+
+def test_a_plan_of_two_moves_over_three_steps_holds_the_second() -> None:
+    # (1, 0) held is (1, 0, 0): y = 1, 0.5, 0.25, inside ymax = 1.2.
+    check = PlanCheck(_half(), 3)
+    bounds = Bounds(np.array([-5.0]), np.array([1.2]), np.array([-2.0]), np.array([2.0]))
+    assert check.crossings(np.zeros(1), np.array([1.0, 0.0]), bounds) == (False, False)
+    assert check.crossings(np.zeros(1), np.array([1.0, 1.0]), bounds) == (True, False)
+
+
+def test_bound_rows_of_a_single_row() -> None:
+    rows = bound_rows(_one_step_activity().formulation)
+    assert (rows.output_rows.tolist(), rows.input_box.tolist()) == ([0], [0])

@@ -32,6 +32,7 @@ def test_fingerprints_of_containers_and_scalars() -> None:
     assert fingerprint({"b": 1, "a": [2, (3.5, None)]}) == {"a": [2, [3.5, None]], "b": 1}
     assert list(fingerprint({"b": 1, "a": 2})) == ["a", "b"]  # sorted by key
     assert fingerprint({1: "x"}) == {"1": "x"}
+    assert fingerprint({2: "x", "a": 1}) == {"2": "x", "a": 1}  # keys of mixed types
     assert fingerprint(np.float64(0.5)) == 0.5 and fingerprint(np.int64(3)) == 3
     assert fingerprint(True) is True and fingerprint("s") == "s"
     with pytest.raises(TypeError, match="run key: cannot fingerprint set"):
@@ -95,6 +96,10 @@ def test_close_removes_what_a_killed_writer_left_and_frees_the_folder(tmp_path: 
         RunStore(tmp_path / "runs").prepare()
     first.close()
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [".lock", "abc.pkl"]
+    first.prepare()  # the same store takes the lock again after close
+    with pytest.raises(InputError, match="in use by another run-study"):
+        RunStore(tmp_path / "runs").prepare()
+    first.close()
     second = RunStore(tmp_path / "runs")
     second.prepare()  # free again
     assert second.get("abc") == 1

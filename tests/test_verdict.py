@@ -337,3 +337,96 @@ def test_with_every_constrained_run_failed_the_verdict_says_so() -> None:
         "computes controls about 100x faster: not tested (no valid constrained run to compare "
         "with)."
     )
+
+
+def test_without_constrained_mpc_the_first_sentence_is_exactly_that() -> None:
+    text = plant_verdict(pd.DataFrame([_relaxed("free")]), nr=1)
+    assert text[0].startswith("No constrained MPC ran, so nothing is compared with it. `relaxed`")
+    assert "no total IAE relative to constrained MPC (no complete pair of runs); " in text[0]
+    assert "timed window 10 µs over 1 of 1 scenarios" in text[0]
+
+
+def test_a_law_that_never_completed_has_no_timed_window() -> None:
+    rows = _table([_relaxed(s, status="law-failed") for s in ("binding", "free")])
+    text = plant_verdict(rows, nr=1)[0]
+    assert "`relaxed` (`closed-form`): no timed window (the law failed or stopped on every " in text
+    assert "scenario); total IAE relative to constrained MPC `binding` 1, `free` 1; " in text
+
+
+def test_the_reference_is_alamir_on_quadprog_else_the_first_valid_row() -> None:
+    # In `s`: wang/quadprog first (37 of 300 steps active: 12.3 %), then alamir/daqp (30 of
+    # 300: 10 %), then alamir/quadprog (60 of 300: 20 %), the reference. Shares are printed
+    # to 2 significant digits. Without alamir/quadprog, the first valid row (wang's).
+    rows = [
+        _row("wang", "wang", "quadprog", "s", active_y_steps=37, steps=300, steps_requested=300),
+        _row("alamir", "alamir", "daqp", "s", active_y_steps=30, steps=300, steps_requested=300),
+        _row(
+            "alamir", "alamir", "quadprog", "s", active_y_steps=60, steps=300, steps_requested=300
+        ),
+        _relaxed("s"),
+    ]
+    text = plant_verdict(pd.DataFrame(rows), nr=1)[0]
+    assert "constrained MPC: `s` 20 %; the constraints matter" in text
+    text = plant_verdict(pd.DataFrame([rows[0], rows[1], rows[3]]), nr=1)[0]
+    assert "constrained MPC: `s` 12 %; the constraints matter" in text
+
+
+def test_laws_are_listed_by_name_whatever_the_order_of_the_table() -> None:
+    rows = _table([_row("zeta", "relaxed", "closed-form", "free"), _relaxed("free")])
+    lines = plant_verdict(rows, nr=1)
+    assert lines[0].index("`relaxed` (`closed-form`): timed") < lines[0].index("`zeta` (")
+    claims = [line for line in lines if line.startswith("- ")]
+    assert [c.split(" (")[0] for c in claims] == ["- `relaxed`"] * 3 + ["- `zeta`"] * 3
+
+
+def test_pairs_of_arithmetics_are_listed_by_law_key_and_a_single_one_is_skipped() -> None:
+    # law_key "a": exact only (no pair, skipped); "b" and "c": exact and double pairs, in
+    # one scenario each, given c before b in the table.
+    def law(name: str, key: str, arithmetic: str) -> dict:
+        return _row(name, "relaxed", "closed-form", "binding", law_key=key, arithmetic=arithmetic)
+
+    laws = [law("c-exact", "c", "exact"), law("c-double", "c", "double")]
+    laws += [law("a-exact", "a", "exact"), law("b-exact", "b", "exact")]
+    laws += [law("b-double", "b", "double")]
+    text = plant_verdict(_table(laws), nr=1)[0]
+    b = text.index("(`b-exact` (`closed-form`, exact arithmetic) against `b-double`")
+    c = text.index("(`c-exact` (`closed-form`, exact arithmetic) against `c-double`")
+    assert b < c and "`a-exact` (`closed-form`, exact arithmetic) against" not in text
+
+
+def test_a_zero_window_gives_no_ratio() -> None:
+    text = "\n".join(plant_verdict(_table([_relaxed("free", step_us_median=0.0)]), nr=1))
+    assert (
+        "timed window 0 µs over 1 of 1 scenarios (those where the law completed), speed ratio -"
+        in text
+    )
+    assert "faster: not tested (a timed window of 0 µs: below the clock's resolution)." in text
+
+
+def test_the_worst_tracking_ratio_and_every_missing_scenario_are_named() -> None:
+    # Constraints matter in `a` and `b` (20 % each); IAE ratios 1.5 on `a`, 1.2 on `b`:
+    # the worst is `a` (not the last name). Then incomplete on both: both named.
+    rows = []
+    for scenario in ("a", "b"):
+        rows.append(_row("alamir", "alamir", "quadprog", scenario, active_y_steps=20))
+    done = [_relaxed("a", iae_y1=1.5), _relaxed("b", iae_y1=1.2)]
+    text = "\n".join(plant_verdict(pd.DataFrame(rows + done), nr=1))
+    assert "refuted: worst total IAE ratio 1.5 on `a` (limit 1.1)" in text
+    stopped = [_relaxed(s, status="diverged", complete=False, stop_step=3) for s in ("a", "b")]
+    text = "\n".join(plant_verdict(pd.DataFrame(rows + stopped), nr=1))
+    assert "tracks as well as constrained MPC: refuted: no complete run on `a`, `b`." in text
+
+
+def test_when_every_run_raised_no_claim_is_judged() -> None:
+    rows = pd.DataFrame(
+        [
+            {"controller": c, "controller_type": c, "solver": s, "scenario": "x", "status": "error"}
+            for c, s in (("relaxed", "closed-form"), ("alamir", "daqp"))
+        ]
+    )
+    assert plant_verdict(rows, nr=1) == [
+        "No run of this plant produced metrics (every run raised: status `error`), so no "
+        "claim is judged.",
+        "",
+    ]
+    assert headline(rows, nr=1) == ""
