@@ -93,11 +93,13 @@ class RunStore:
         """Release the folder's lock and remove what killed writers left."""
         if self.folder is None:
             return
+        # While the lock is held, every *.tmp is a writer of this folder killed mid-write
+        # (after it is released, one may be another process's file being written).
+        for stale in self.folder.glob("*.tmp"):
+            stale.unlink(missing_ok=True)
         if self._lock is not None:
             self._lock.close()
             self._lock = None
-        for stale in self.folder.glob("*.tmp"):  # a writer killed mid-write
-            stale.unlink(missing_ok=True)
 
     def get(self, key: str) -> Any | None:
         if self.folder is None:

@@ -34,11 +34,12 @@ SHORT_CLAIMS = ("constraints", "tracking", "speed")
 OUTCOMES = ("confirmed", "refuted", "not tested")
 
 
+METRICS = ("complete", "failed_steps", "inaccurate_steps", "steps", "step_us_median")
+"""Columns every metrics row has: a table without them holds runs that all raised."""
+
+
 def _valid_constrained(rows: pd.DataFrame) -> pd.DataFrame:
     """Complete constrained runs whose every answer passed its checks."""
-    needed = ("controller_type", "complete", "failed_steps", "inaccurate_steps")
-    if any(column not in rows for column in needed):  # every run raised: no metrics
-        return rows.iloc[0:0]
     keep = rows["controller_type"].isin(CONSTRAINED_TYPES) & rows["complete"].astype(bool)
     keep &= (rows["failed_steps"] == 0) & (rows["inaccurate_steps"] == 0)
     return rows[keep]
@@ -77,15 +78,15 @@ def _judge(
     """The findings' sentences, and per relaxed law (label) each claim with its outcome."""
     if "controller_type" not in rows:
         return [], []
-    constrained = _valid_constrained(rows)
     relaxed = rows[rows["controller_type"] == "relaxed"]
     if relaxed.empty:
         return [], []
-    if "complete" not in rows:  # every run raised: a status, no metrics
+    if any(column not in rows for column in METRICS):  # every run raised: no metrics
         return [
             "No run of this plant produced metrics (every run raised: status `error`), "
             "so no claim is judged."
         ], []
+    constrained = _valid_constrained(rows)
     fastest, fastest_us = _fastest(constrained)
     reference = _reference(constrained) if len(constrained) else pd.DataFrame()
     mattered = _mattered(reference)

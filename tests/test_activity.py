@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 from reference import eq13
@@ -21,7 +22,7 @@ from mpcbench.controllers.base import Bounds
 from mpcbench.controllers.relaxed import ConstantWeightMPC
 from mpcbench.formulations.alamir import AlamirSettings, alamir_condensed
 from mpcbench.formulations.alamir_sparse import alamir_sparse
-from mpcbench.formulations.qp import PARAMETERS
+from mpcbench.formulations.qp import PARAMETERS, QPFormulation, export_qp, parameter_symbols
 from mpcbench.formulations.wang import WangSettings, wang_delta_u
 from mpcbench.metrics import avoidable_violation_steps, run_metrics
 from mpcbench.model import Plant
@@ -340,3 +341,18 @@ def test_a_plan_of_two_moves_over_three_steps_holds_the_second() -> None:
 def test_bound_rows_of_a_single_row() -> None:
     rows = bound_rows(_one_step_activity().formulation)
     assert (rows.output_rows.tolist(), rows.input_box.tolist()) == ([0], [0])
+
+
+def test_bound_rows_of_a_qp_without_rows() -> None:
+    # A box-only QP (min (0.5 x + u - w)^2 + u^2, umin <= u <= umax): no row depends on
+    # anything, so the row classes are empty integer arrays; the box is the input bound.
+    plant = _half()
+    p = parameter_symbols(plant, 1)
+    u = ca.SX.sym("u", 1)
+    J = (0.5 * p["x"] + u - p["w"]) ** 2 + u**2
+    empty = ca.SX(0, 1)
+    shape, function = export_qp("box", u, p, J, empty, (empty, empty), (p["umin"], p["umax"]))
+    formulation = QPFormulation("box", shape, function, 1, (0,), False, np.zeros((1, 1)), {})
+    rows = bound_rows(formulation)
+    for got, expected in ((rows.output_rows, []), (rows.input_rows, []), (rows.input_box, [0])):
+        assert got.tolist() == expected and got.dtype.kind == "i"
