@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 
 from mpcbench.controllers.types import TYPES
-from mpcbench.run import RunItem, environment_key, study_items
+from mpcbench.run import RunItem, environment_key, execute, study_items
+from mpcbench.store import RunStore
 from mpcbench.studyfile import load_study, study_from_dict
 
 BOUNDS = {"t": 0.0, "ymin": [-1.0], "ymax": [1.2], "umin": [-2.0], "umax": [2.0]}
@@ -125,7 +126,9 @@ def _changed(base: dict[str, str], edited: dict[str, str]) -> set[str]:
     return {label for label in base if base[label] != edited[label]}
 
 
-def _runs(scenarios: tuple[str, ...] = ("step", "hold"), controllers: tuple[str, ...] = ()):
+def _runs(
+    scenarios: tuple[str, ...] = ("step", "hold"), controllers: tuple[str, ...] = ()
+) -> set[str]:
     """Labels of the runs of these scenarios and controllers (default every controller)."""
     names = controllers or tuple(RUNS_OF)
     return {f"{s} / {label}" for s in scenarios for name in names for label in RUNS_OF[name]}
@@ -342,3 +345,20 @@ def test_a_comment_in_the_study_file_keeps_every_key(
         path.write_text(body)
         keys.append([item.key(environment) for item in study_items(load_study(path))])
     assert keys[0] == keys[1] and len(keys[0]) == 1
+
+
+def test_an_edited_bound_recomputes_its_runs_and_reuses_the_others(tmp_path: Path) -> None:
+    """The same through the store: after ymax of `step` is edited, a resumed study takes
+    the `hold` run from the store and computes the `step` run again, under the new bound."""
+    data = copy.deepcopy(BASE)
+    data["controllers"] = [data["controllers"][1]]  # unconstrained: no solver needed
+    store = RunStore(tmp_path / "runs")
+    first = execute(study_items(study_from_dict(copy.deepcopy(data))), store, log=False)
+    assert (first.total, first.reused) == (2, 0)
+    data["scenarios"][0]["bounds"][0]["ymax"] = [1.3]
+    second = execute(study_items(study_from_dict(copy.deepcopy(data))), store, log=False)
+    assert second.reused == 1
+    step = next(r for r in second.results if r.scenario == "step")
+    assert not step.from_store and step.trajectory is not None
+    assert step.trajectory.ymax[0, 0] == 1.3
+    store.close()
