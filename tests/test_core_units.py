@@ -628,3 +628,26 @@ def test_relaxed_law_tracks_a_reference_in_closed_loop(path: str, monkeypatch, t
         np.testing.assert_allclose(traj.u[k], u, rtol=1e-9, err_msg=f"step {k}")
         u_prev = traj.u[k]
     assert traj.u[0, 0] > 0  # w = 0.5 > y(0) = 0 asks for a positive input
+
+
+def test_the_exact_law_of_a_relaxed_controller_is_its_reading_exact_on_the_dense_path() -> None:
+    # The sensitivity check's reference law: the same reading (a name or a table) with
+    # arithmetic = "exact", on the dense path; every other setting kept.
+    from mpcbench.controllers.types import TYPES, ControllerSpec
+
+    exact_law = TYPES["relaxed"].exact_law
+    assert exact_law is not None
+    named = ControllerSpec(
+        "r", "relaxed", {"N": 5, "alpha": 3.0, "reading": "bounded", "path": "riccati"}
+    )
+    assert exact_law(named).settings == {
+        "N": 5,
+        "alpha": 3.0,
+        "reading": {"base": "bounded", "arithmetic": "exact"},
+        "path": "dense",
+    }
+    table = {"base": "bounded", "arithmetic": "double", "guard_eps": 1e-4}
+    tabled = ControllerSpec("r", "relaxed", {"N": 5, "alpha": 3.0, "reading": table})
+    assert exact_law(tabled).settings["reading"] == {**table, "arithmetic": "exact"}
+    assert table["arithmetic"] == "double"  # the spec's own table is not changed
+    assert exact_law(tabled).name == "r" and exact_law(tabled).type == "relaxed"

@@ -432,3 +432,50 @@ def test_sensitivity_gain_and_lyapunov_rate_by_hand() -> None:
     # No separation beyond the shift: gain 1, no rate.
     same = sensitivity(nominal, make_traj(np.zeros(5), np.zeros(5), u=np.full(5, 1e-12)))
     assert same["sensitivity_gain"] == pytest.approx(1.0) and math.isnan(same["lyapunov_per_s"])
+
+
+def _pair(du: list[float], dy: list[float], base: float = 0.0) -> tuple[Trajectory, Trajectory]:
+    """A nominal loop with u = y = base at every step, one whose u, y differ by du, dy."""
+    K = len(du)
+    nominal = make_traj(np.full(K, base), np.zeros(K), u=np.full(K, base))
+    shifted = make_traj(base + np.array(dy), np.zeros(K), u=base + np.array(du))
+    return nominal, shifted
+
+
+def test_the_sensitivity_gain_is_the_largest_separation_over_delta() -> None:
+    # Separations max(|du|, |dy|) = 1, 2, 5, 4 (x 1e-12): the largest, 5e-12, is at step 2
+    # (t = 0.2 s), from the outputs; gain 5e-12 / 1e-12 = 5, rate ln 5 / 0.2 s. Both loops
+    # around 1, so a sum instead of a difference would be seen (5 to 1e-4: 1 + 5e-12 - 1
+    # is 5e-12 to about 1e-4 in double).
+    got = sensitivity(*_pair([0.0, 2e-12, 0.0, 4e-12], [1e-12, 0.0, 5e-12, 0.0], base=1.0))
+    assert got["sensitivity_gain"] == pytest.approx(5.0, rel=1e-4)
+    assert got["lyapunov_per_s"] == pytest.approx(math.log(5.0) / 0.2, rel=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("du", "dy", "gain", "rate"),
+    [
+        ([0.0, 1.5e-12], [0.0, 0.0], 1.5, math.log(1.5) / 0.1),  # just above 1: a rate
+        ([0.0, 1e-12], [0.0, 0.0], 1.0, math.nan),  # a gain of 1 has no rate
+        ([5e-12, 0.0], [0.0, 0.0], 5.0, math.nan),  # reached at t = 0: no rate
+        ([2e-12], [0.0], 2.0, math.nan),  # one step
+        ([0.0, math.nan], [0.0, 0.0], math.inf, math.nan),  # a NaN input counts as apart
+    ],
+    ids=["above-1", "gain-1", "at-t0", "one-step", "nan"],
+)
+def test_the_sensitivity_rate_only_where_t_is_positive_and_the_gain_finite_above_1(
+    du: list[float], dy: list[float], gain: float, rate: float
+) -> None:
+    got = sensitivity(*_pair(du, dy))
+    assert got["sensitivity_gain"] == pytest.approx(gain, rel=1e-4)
+    if math.isnan(rate):
+        assert math.isnan(got["lyapunov_per_s"])
+    else:
+        assert got["lyapunov_per_s"] == pytest.approx(rate, rel=1e-3)
+
+
+def test_no_sensitivity_without_a_step() -> None:
+    empty = make_traj(np.zeros(0), np.zeros(0))
+    got = sensitivity(empty, empty)
+    assert set(got) == {"sensitivity_gain", "lyapunov_per_s"}
+    assert all(math.isnan(v) for v in got.values())
