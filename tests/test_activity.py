@@ -118,10 +118,15 @@ def test_avoidable_violations_by_hand() -> None:
     assert counts == [0, 1]
 
 
+def _half() -> Plant:
+    """x+ = 0.5 x + u, y = x."""
+    return make_plant(np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]))
+
+
 def _one_step_activity() -> QPActivity:
     """Condensed constrained MPC of x+ = 0.5 x + u, y = x at N = 1: one input move z = u,
     one output row y(1) = 0.5 x + u (A = [[1]]), and the input bound as the box."""
-    plant = make_plant(np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]))
+    plant = _half()
     formulation = alamir_condensed(plant, AlamirSettings.checked(plant, 1, [1.0], [1.0]))
     return QPActivity(plant, formulation)
 
@@ -149,10 +154,6 @@ def test_a_constraint_is_active_from_a_multiplier_above_1e_9_times_1_plus_f(
     )
     on_box = Solution(True, z, y=np.zeros(1), z=np.array([dual]))
     assert activity.active(at_box, on_box) == (False, active)
-
-
-def _half() -> Plant:
-    return make_plant(np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]))
 
 
 @pytest.mark.parametrize(
