@@ -47,12 +47,27 @@ def strict_json(value: object) -> object:
     return value
 
 
+def counted(count: int, noun: str) -> str:
+    """'1 input', '2 inputs', '0 inputs'."""
+    return f"{count} {noun}{'' if count == 1 else 's'}"
+
+
+FAILED_STEP_COLUMNS = {
+    "law-failed": ("law_failed_steps",),
+    "solver-failed": ("failed_steps", "inaccurate_steps"),
+}
+"""The metrics columns that count the steps a status refers to."""
+
+
 def status_cell(row: pd.Series) -> str:
-    """A run's status with where it stopped, or how many steps its law failed."""
+    """A run's status with where it stopped, or on how many steps its law or its solver
+    failed."""
     step = row.get("stop_step")
     if step is not None and not pd.isna(step):
         return f"{row['status']} at step {int(step)}"
-    failed = row.get("law_failed_steps")
-    if row["status"] == "law-failed" and failed is not None and not pd.isna(failed):
-        return f"law-failed on {int(failed)} step{'s' if int(failed) != 1 else ''}"
+    columns = FAILED_STEP_COLUMNS.get(str(row["status"]), ())
+    counts = [row.get(column) for column in columns]
+    if columns and all(c is not None and not pd.isna(c) for c in counts):
+        failed = int(sum(counts))
+        return f"{row['status']} on {counted(failed, 'step')}"
     return str(row["status"])

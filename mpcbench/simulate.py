@@ -214,17 +214,27 @@ def simulate(
     return traj
 
 
+SOLVER_FAILED_STEPS = ("failed", "inaccurate")
+"""Per-step statuses of a QP answer that failed its checks (docs/statuses.md): the
+documented fallback was applied, or the unchecked answer by choice."""
+
+
 def run_status(traj: Trajectory, stop_status: str = "") -> str:
     """The run-status vocabulary (docs/statuses.md), from what happened:
 
     'diverged' the plant left its scale; 'law-failed' the law produced non-finite
-    weights or inputs at some step (whatever its policy then did); 'violated' every step
-    done and some bound broken beyond the tolerance (mpcbench.tolerance); 'ok' otherwise.
+    weights or inputs at some step (whatever its policy then did); 'solver-failed' some
+    step's QP answer failed its checks (the fallback, or the unchecked answer, was
+    applied); 'violated' every step done and some bound broken beyond the tolerance
+    (mpcbench.tolerance); 'ok' otherwise: every step the law's own checked answer, no
+    bound broken.
     """
     if stop_status:
         return stop_status
     if "law-failed" in traj.status:
         return "law-failed"
+    if any(s in SOLVER_FAILED_STEPS for s in traj.status):
+        return "solver-failed"
     y_broken = violated(traj.y, traj.ymin, traj.ymax).any()
     u_broken = violated(np.nan_to_num(traj.u, nan=0.0), traj.umin, traj.umax).any()
     return "violated" if (y_broken or u_broken) else "ok"

@@ -1,7 +1,7 @@
 """The verdict paragraph of a study: computed from its metrics table, never hand-written.
 
 For one plant it states the fastest constrained backend and its timed window, each
-relaxed controller's timed window and speed ratio, its tracking relative to
+relaxed controller's timed window and how much faster or slower it is, its tracking relative to
 constrained MPC, its violations and statuses, whether the scenarios made the
 constraints matter, and then each of the paper's three claims, marked confirmed,
 refuted or not tested, with the number that decides it. The rules are the constants
@@ -14,7 +14,7 @@ import math
 
 import pandas as pd
 
-from mpcbench.formatting import fmt
+from mpcbench.formatting import counted, fmt
 
 CONSTRAINED_TYPES = ("alamir", "alamir-sparse", "wang")
 ACTIVE_SHARE = 0.10
@@ -94,7 +94,8 @@ def _judge(
     if fastest is not None:
         sentences.append(
             f"The fastest constrained backend is `{fastest[0]}` on `{fastest[1]}`, with a "
-            f"timed window of {fmt(fastest_us)} µs (median over scenarios of the run medians)."
+            f"timed window of {fmt(fastest_us)} µs (over the scenarios, the median of each "
+            "run's median step)."
         )
     elif rows["controller_type"].isin(CONSTRAINED_TYPES).any():
         sentences.append("No constrained MPC run completed without a failed step.")
@@ -108,7 +109,7 @@ def _judge(
         sentences.append(
             "Share of steps with an active output constraint in constrained MPC: "
             f"{shares}; the constraints matter (at least {ACTIVE_SHARE:.0%}) in "
-            f"{len(mattered)} of {len(reference)} scenarios."
+            f"{len(mattered)} of {counted(len(reference), 'scenario')}."
         )
     judged = []
     for (name, solver), runs in relaxed.groupby(["controller", "solver"], sort=True):
@@ -217,9 +218,9 @@ def _relaxed_sentence(
     )
     timed = _timed(runs)
     speed = (
-        f"timed window {fmt(window)} µs over {len(timed)} of {len(runs)} scenarios (those "
-        f"where the law completed), speed ratio {fmt(ratio)} (that backend's window over this "
-        "one: above 1 is faster)"
+        f"timed window {fmt(window)} µs (the median of each run's median step, over the "
+        f"{len(timed)} of {counted(len(runs), 'scenario')} where the law completed), "
+        f"{relative_speed(ratio)} the fastest constrained backend"
         if len(timed)
         else "no timed window (the law failed or stopped on every scenario)"
     )
@@ -252,6 +253,17 @@ def _speed(runs: pd.DataFrame, fastest_us: float) -> tuple[float, float]:
     return window, (fastest_us / window if window > 0 else math.nan)
 
 
+def relative_speed(ratio: float) -> str:
+    """'3.2x faster than' or '1.9x slower than' for a ratio of windows (theirs over
+    ours), or why there is none."""
+    if math.isnan(ratio):
+        return "not compared with"
+    factor = fmt(ratio if ratio >= 1 else 1 / ratio)
+    if factor == "1":
+        return "as fast as"
+    return f"{factor}x {'faster' if ratio >= 1 else 'slower'} than"
+
+
 def _status(row: pd.Series) -> str:
     if not bool(row["complete"]):
         done = f"{row['steps']}/{row['steps_requested']} steps"
@@ -275,7 +287,7 @@ def _claims(
     broken = runs[runs["status"] != "ok"]
     if len(broken):
         first = (
-            f"refuted: {len(broken)} of {len(runs)} scenarios end "
+            f"refuted: {len(broken)} of {counted(len(runs), 'scenario')} end "
             f"`{'`, `'.join(sorted(set(broken['status'])))}` "
             f"({int(runs['viol_steps_y'].sum())} output and "
             f"{int(runs['viol_steps_u'].sum())} input violation steps)"
@@ -284,7 +296,8 @@ def _claims(
         first = "not tested (status `ok`, but no scenario where the constraints matter)"
     else:
         first = (
-            f"confirmed: status `ok` on all {len(binding)} scenarios where the constraints matter"
+            f"confirmed: status `ok` on {'all ' if len(binding) > 1 else ''}"
+            f"{counted(len(binding), 'scenario')} where the constraints matter"
         )
     # 2. Tracks as well as constrained MPC.
     iae = {s: v for s, v in _iae_ratios(runs, reference, nr).items() if s in mattered}
@@ -311,7 +324,7 @@ def _claims(
     else:
         verdict = "confirmed" if ratio >= SPEEDUP_CLAIM / 2 else "refuted"
         third = (
-            f"{verdict}: speed ratio {fmt(ratio)} against the fastest constrained backend "
-            f"(claim ~{SPEEDUP_CLAIM:g}, confirmed from {SPEEDUP_CLAIM / 2:g})"
+            f"{verdict}: {relative_speed(ratio)} the fastest constrained backend (claim: "
+            f"about {SPEEDUP_CLAIM:g}x faster; confirmed from {SPEEDUP_CLAIM / 2:g}x faster)"
         )
     return label, list(zip(CLAIMS, (first, second, third), strict=True))

@@ -17,9 +17,14 @@ import pytest
 
 from mpcbench.cli import STUDIES_DIR
 from mpcbench.output.figures import (
-    ECDF_SIZE_IN,
+    ECDF_PALETTE,
+    EXTRA_PALETTE,
+    PALETTE,
     PROFILE_SIZE_IN,
+    Curve,
     Line,
+    backend_colours,
+    ecdf_size_in,
     grid_size_in,
     overlay_size_in,
     performance_profile,
@@ -28,6 +33,7 @@ from mpcbench.output.figures import (
     readings_grid,
     scenario_overlay,
     timing_ecdf,
+    weight_limits,
 )
 from mpcbench.run import run_study
 from mpcbench.simulate import Trajectory
@@ -144,13 +150,47 @@ def test_readings_grid_has_its_size(runs: dict[str, Trajectory], tmp_path: Path)
 
 
 def test_timing_ecdf_has_its_size(runs: dict[str, Trajectory], tmp_path: Path) -> None:
-    series = [(name, traj.step_ns / 1e3) for name, traj in runs.items()]
-    series += [(f"copy {i}", runs["alamir"].step_ns * (1 + i) / 1e3) for i in range(26)]
-    series += [("junk", np.array([np.nan, np.inf, 0.0, -1.0])), ("huge", np.array([1.0, 1e300]))]
+    series = [(name, "closed-form", traj.step_ns / 1e3) for name, traj in runs.items()]
+    series += [("alamir", f"b{i}", runs["alamir"].step_ns * (1 + i) / 1e3) for i in range(26)]
+    series += [("junk", "x", np.array([np.nan, np.inf, 0.0, -1.0]))]
+    series += [("huge", "y", np.array([1.0, 1e300]))]
     path = tmp_path / "ecdf.png"
     with no_warnings():
         timing_ecdf(series, path, title="32 lines")
-    assert png_size(path) == pixel_size(ECDF_SIZE_IN)
+    panels = len({controller for controller, _, _ in series})
+    assert png_size(path) == pixel_size(ecdf_size_in(panels))
+
+
+def test_backend_colours_are_distinct_up_to_the_palette() -> None:
+    names = [f"b{i}" for i in range(len(ECDF_PALETTE))]
+    colours = backend_colours(names)
+    assert len({colour for colour, _ in colours.values()}) == len(ECDF_PALETTE)
+    assert len(set(backend_colours([*names, "one more"]).values())) == len(names) + 1
+
+
+def test_no_overlay_colour_is_a_lighter_shade_of_another() -> None:
+    """The overlay's colours differ in hue: light blue beside blue read as one line."""
+    import colorsys
+
+    from matplotlib.colors import to_rgb
+
+    hues = [colorsys.rgb_to_hls(*to_rgb(c)) for c in (*PALETTE, *EXTRA_PALETTE)]
+    for i, (h1, l1, _) in enumerate(hues):
+        for h2, l2, _ in hues[i + 1 :]:
+            same_hue = min(abs(h1 - h2), 1 - abs(h1 - h2)) < 0.02
+            assert not (same_hue and abs(l1 - l2) > 0.1), (h1, l1, h2, l2)
+
+
+def test_weight_axis_ignores_a_short_spike_of_another_law() -> None:
+    t = np.arange(100.0)
+    calm = np.full(100, 10.0)
+    spiky = np.full(100, 20.0)
+    spiky[40:42] = 1e70  # two steps of 100
+    limits = weight_limits([Curve("a", t, calm, "k"), Curve("b", t, spiky, "r")])
+    assert limits == (1.0, 200.0)  # a decade beyond 10 and 20, by hand
+    held = np.full(100, 20.0)
+    held[:30] = 1e70  # 30 steps of 100: where that law spends its time
+    assert weight_limits([Curve("b", t, held, "r")])[1] == pytest.approx(1e71)
 
 
 def test_performance_ratios_by_hand() -> None:

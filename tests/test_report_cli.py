@@ -250,8 +250,9 @@ def test_a_saved_results_folder_renders(tmp_path: Path) -> None:
     assert {p.name for p in (copy / "figures").iterdir()} == {
         "tape_transport__step__overlay.png",
         "tape_transport__timing_ecdf.png",
-        "tape_transport__performance_profile.png",
     }
+    # One scenario: a one-level profile says nothing the mean table does not.
+    assert "Dolan-More performance profile: not drawn (1 scenario, fewer than 5" in summary
     assert (copy / "manifest.json").is_file() and (copy / "metrics.csv").is_file()
 
 

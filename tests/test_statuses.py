@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -20,16 +21,20 @@ from mpcbench.activity import PlanCheck
 from mpcbench.controllers import constrained
 from mpcbench.controllers.base import StepResult, TwoPhaseStep
 from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
+from mpcbench.formatting import status_cell
 from mpcbench.formulations.relaxed import READINGS
 from mpcbench.metrics import run_metrics
 from mpcbench.model import Plant
+from mpcbench.output.figure_set import profile_times
 from mpcbench.output.report import write_results
+from mpcbench.output.tables import shifted_geometric_means
 from mpcbench.plants import get_plant
 from mpcbench.qp import check_solution
-from mpcbench.run import run_study
+from mpcbench.run import RunResult, run_study
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
 from mpcbench.studyfile import study_from_dict
+from mpcbench.verdict import plant_verdict
 
 
 def one_state(a: float) -> Plant:
@@ -225,3 +230,61 @@ def test_a_run_diverges_above_1000_times_the_scenario_scale(x0: float, diverged:
         assert "output left 1000 x the scenario scale at step 0" in traj.message
     else:
         assert (traj.run_status, traj.steps) == ("violated", 5)
+
+
+def test_a_run_whose_every_qp_solve_failed_is_solver_failed_not_ok(tmp_path: Path) -> None:
+    """q = 1e300 makes the condensed Hessian overflow-scale: DAQP and OSQP fail every
+    one of the 20 solves (their answers fail check_solution), and the fallback holds
+    u = 0, which stays within the bounds. That run is not the law's closed loop, so it is
+    `solver-failed`: not `ok`, a failure in the shifted geometric mean (its window is the
+    failure path's), not solved in the profile, and never the fastest backend of a
+    verdict. quadprog solves the same QPs (status `ok`), so the problem is well posed."""
+    study = study_from_dict(
+        {
+            "name": "solverfail",
+            "plant": {"name": "one", "A": [[0.5]], "B": [[1.0]], "C": [[1.0]], "Ts": 1.0},
+            "controllers": [
+                {"type": "alamir", "N": 3, "q": [1e300], "r": [1.0], "solvers": SOLVERS},
+                {"type": "relaxed", "N": 3, "alpha": 3.7},
+            ],
+            "scenarios": [
+                {
+                    "name": "s",
+                    "duration_s": 20.0,
+                    "reference": [{"t": 0.0, "w": [0.5]}],
+                    "bounds": [{"t": 0.0, "ymin": [-1], "ymax": [1], "umin": [-1], "umax": [1]}],
+                }
+            ],
+        }
+    )
+    results = run_study(study, log=False)
+    rows = pd.DataFrame([r.row for r in results]).set_index("solver")
+    assert rows.loc["daqp", "status"] == "solver-failed"
+    assert rows.loc["osqp", "status"] == "solver-failed"
+    assert rows.loc["quadprog", "status"] == "ok"
+    assert (rows.loc["daqp", "failed_steps"], rows.loc["daqp", "viol_steps_y"]) == (20, 0)
+    assert status_cell(rows.loc["daqp"]) == "solver-failed on 20 steps"
+    sgm = shifted_geometric_means(rows.reset_index()).set_index("solver")
+    assert sgm.loc[["daqp", "osqp", "quadprog"], "failures"].tolist() == [1, 1, 0]
+    times = profile_times(results)
+    assert times.loc["s", "alamir / daqp"] != times.loc["s", "alamir / daqp"]  # NaN
+    assert times.loc["s", "alamir / quadprog"] > 0
+    verdict = " ".join(plant_verdict(rows.reset_index(), nr=1))
+    assert "The fastest constrained backend is `alamir` on `quadprog`" in verdict
+    out = write_results(study, results, tmp_path / "solverfail")
+    assert "| solver-failed on 20 steps |" in (out / "summary.md").read_text()
+
+
+SOLVERS = ["daqp", "osqp", "quadprog"]
+
+
+def test_the_profile_counts_only_ok_runs_as_solved() -> None:
+    """A run that broke a bound (`violated`) or whose solver failed is fast at nothing:
+    the profile leaves its time out (NaN, never within any tau); `ok` runs keep theirs."""
+    law = SimpleNamespace(name="law")
+    runs = [
+        RunResult(s, law, {"solver": "x", "status": status, "step_us_median": 5.0}, None, {})
+        for s, status in (("a", "ok"), ("b", "violated"), ("c", "solver-failed"))
+    ]
+    times = profile_times(runs)["law / x"]
+    assert times["a"] == 5.0 and times[["b", "c"]].isna().all()

@@ -102,11 +102,35 @@ def test_bad_axes_are_refused_before_any_run(tmp_path: Path, grid: str, message:
     assert message in str(error.value)
 
 
-def _result(item, status: str, iae: tuple[float, float]) -> RunResult:
+def _result(item, status: str, iae: tuple[float, float], failed: int = 0) -> RunResult:
     """A run of `item` whose metrics row is written by hand."""
     row = {"solver": item.controller.solver or "closed-form", "status": status, "steps": 15}
     row |= {"max_viol_y": 0.0, "max_viol_u": 0.0, "iae_y1": iae[0], "iae_y2": iae[1]}
+    row |= {"failed_steps": failed, "inaccurate_steps": 0}
     return RunResult(item.scenario.name, item.controller, row, None, {}, item=item)
+
+
+def test_a_baseline_whose_solver_failed_is_no_reference(tmp_path: Path) -> None:
+    """alamir failed every one of its 15 QP solves (noise far beyond the plant's scale):
+    it is `solver-failed`, neither bounded nor within bounds, its failed steps are in
+    runs.csv and the table, and no run gets a relative cost against it, itself included
+    (it would read 1)."""
+    spec = _load(tmp_path, '[[grids]]\n"relaxed.alpha" = [2.0, 5.0]\n')
+    items = sweep.items(spec, RunOptions())
+    nominal = {i.controller.name: i for i in items if dict(i.tags)["grid"] == 0}
+    swept = [i for i in items if dict(i.tags)["grid"] == 1]
+    results = [_result(nominal["alamir"], "solver-failed", (2.0, 1.0), failed=15)]
+    results.append(_result(nominal["relaxed"], "ok", (3.0, 1.0)))
+    results += [_result(i, "ok", (1.0, 1.0)) for i in swept]
+    frame = sweep.runs_frame(spec, results)
+    assert frame["bounded"].tolist() == [False, True, True, True]
+    assert frame["within_bounds"].tolist() == [False, True, True, True]
+    assert frame["failed_steps"].tolist() == [15, 0, 0, 0]
+    assert frame["relative_cost"].isna().all()
+    table = sweep.sweep_table(spec, frame)
+    row = table.frame.set_index(["grid", "controller"]).loc[(0, "alamir")]
+    assert (row["statuses"], row["failed_steps"]) == ("solver-failed 1", 15)
+    assert "solver-failed steps" in table.header
 
 
 def test_outcome_rules_bounded_within_bounds_and_relative_cost(tmp_path: Path) -> None:

@@ -59,7 +59,7 @@ def test_a_fast_accurate_law_within_bounds_is_confirmed_on_every_claim() -> None
     assert "in 1 of 2 scenarios" in text
     assert "respects the constraints without a QP: confirmed" in text
     assert "tracks as well as constrained MPC: confirmed: worst total IAE ratio 1.05" in text
-    assert "about 100x faster: confirmed: speed ratio 100" in text
+    assert "about 100x faster: confirmed: 100x faster than the fastest constrained" in text
 
 
 def test_violations_slowness_and_poor_tracking_refute_the_claims() -> None:
@@ -82,7 +82,7 @@ def test_violations_slowness_and_poor_tracking_refute_the_claims() -> None:
     assert (
         "tracks as well as constrained MPC: refuted: worst total IAE ratio 3 on `binding`" in text
     )
-    assert "about 100x faster: refuted: speed ratio 0.5" in text
+    assert "about 100x faster: refuted: 2x slower than the fastest constrained" in text
 
 
 def test_without_binding_constraints_the_constraint_claims_are_not_tested() -> None:
@@ -121,8 +121,8 @@ def test_a_law_that_failed_is_not_timed() -> None:
         _relaxed("free", step_us_median=20.0),
     ]
     text = "\n".join(plant_verdict(_table(relaxed), nr=1))
-    assert "timed window 20 µs over 1 of 2 scenarios" in text
-    assert "about 100x faster: refuted: speed ratio 0.5 " in text
+    assert "timed window 20 µs (the median of each run's median step, over the 1 of 2 " in text
+    assert "about 100x faster: refuted: 2x slower than the fastest" in text
     failed = [_relaxed(s, status="law-failed", step_us_median=1.0) for s in ("binding", "free")]
     text = "\n".join(plant_verdict(_table(failed), nr=1))
     assert "about 100x faster: not tested (the law failed or stopped on every scenario)" in text
@@ -206,7 +206,7 @@ def test_the_constraints_matter_from_10_percent_of_steps_inclusive(
     assert "the constraints matter (at least 10%) in" in text
     if mattered:
         assert "in 1 of 2 scenarios" in text
-        assert "respects the constraints without a QP: confirmed: status `ok` on all 1" in text
+        assert "respects the constraints without a QP: confirmed: status `ok` on 1 scenario" in text
         assert "tracks as well as constrained MPC: confirmed: worst total IAE ratio 1 " in text
     else:
         assert "in 0 of 2 scenarios" in text
@@ -216,7 +216,7 @@ def test_the_constraints_matter_from_10_percent_of_steps_inclusive(
 
 @pytest.mark.parametrize(
     ("window_us", "outcome"),
-    [(0.2, "confirmed: speed ratio 50 "), (0.201, "refuted: speed ratio 49.8 ")],
+    [(0.2, "confirmed: 50x faster than"), (0.201, "refuted: 49.8x faster than")],
 )
 def test_speed_is_confirmed_from_a_ratio_of_50_inclusive(window_us: float, outcome: str) -> None:
     # daqp's 10 us (the fastest constrained backend) over the law's window: 10 / 0.2 =
@@ -225,7 +225,7 @@ def test_speed_is_confirmed_from_a_ratio_of_50_inclusive(window_us: float, outco
     relaxed = [_relaxed(s, step_us_median=window_us) for s in ("binding", "free")]
     text = "\n".join(plant_verdict(_table(relaxed), nr=1))
     assert f"computes controls about 100x faster: {outcome}" in text
-    assert "(claim ~100, confirmed from 50)" in text
+    assert "(claim: about 100x faster; confirmed from 50x faster)" in text
 
 
 def test_the_whole_verdict_text_of_a_mixed_table() -> None:
@@ -285,19 +285,22 @@ def test_the_whole_verdict_text_of_a_mixed_table() -> None:
         ),
     ]
     table = pd.DataFrame(rows)
-    speed = "(that backend's window over this one: above 1 is faster)"
-    against = "against the fastest constrained backend (claim ~100, confirmed from 50)"
+    against = (
+        "the fastest constrained backend (claim: about 100x faster; confirmed from 50x faster)"
+    )
     findings = (
         "The fastest constrained backend is `alamir` on `daqp`, with a timed window of 10 µs "
-        "(median over scenarios of the run medians). "
+        "(over the scenarios, the median of each run's median step). "
         "Share of steps with an active output constraint in constrained MPC: `a` 0 %, `b` 15 %; "
         "the constraints matter (at least 10%) in 1 of 2 scenarios. "
-        "`relaxed` (`closed-form`): timed window 0.1 µs over 2 of 2 scenarios (those where the "
-        f"law completed), speed ratio 100 {speed}; total IAE relative to constrained MPC `b` "
+        "`relaxed` (`closed-form`): timed window 0.1 µs (the median of each run's median "
+        "step, over the 2 of 2 scenarios where the law completed), 100x faster than the "
+        "fastest constrained backend; total IAE relative to constrained MPC `b` "
         "1.05, `a` 1.2; output violation steps 0 (0 where the hard-constrained problem was "
         "feasible), input violation steps 0; status `b` ok, `a` ok. "
-        "`relaxed-literal` (`closed-form`): timed window 0.2 µs over 1 of 2 scenarios (those "
-        f"where the law completed), speed ratio 50 {speed}; total IAE relative to constrained "
+        "`relaxed-literal` (`closed-form`): timed window 0.2 µs (the median of each run's "
+        "median step, over the 1 of 2 scenarios where the law completed), 50x faster than "
+        "the fastest constrained backend; total IAE relative to constrained "
         "MPC `b` 0.5; output violation steps 3 (2 where the hard-constrained problem was "
         "feasible), input violation steps 1; status `b` violated, `a` diverged at step 40 "
         "(40/100 steps)."
@@ -308,16 +311,16 @@ def test_the_whole_verdict_text_of_a_mixed_table() -> None:
         "",
         "Claims of the paper, judged from these tables (rules in docs/verdict.md):",
         "",
-        relaxed + "respects the constraints without a QP: confirmed: status `ok` on all 1 "
-        "scenarios where the constraints matter.",
+        relaxed + "respects the constraints without a QP: confirmed: status `ok` on 1 "
+        "scenario where the constraints matter.",
         relaxed + "tracks as well as constrained MPC: confirmed: worst total IAE ratio 1.05 on "
         "`b` (limit 1.1).",
-        relaxed + f"computes controls about 100x faster: confirmed: speed ratio 100 {against}.",
+        relaxed + f"computes controls about 100x faster: confirmed: 100x faster than {against}.",
         literal + "respects the constraints without a QP: refuted: 2 of 2 scenarios end "
         "`diverged`, `violated` (3 output and 1 input violation steps).",
         literal + "tracks as well as constrained MPC: confirmed: worst total IAE ratio 0.5 on "
         "`b` (limit 1.1).",
-        literal + f"computes controls about 100x faster: confirmed: speed ratio 50 {against}.",
+        literal + f"computes controls about 100x faster: confirmed: 50x faster than {against}.",
         "",
     ]
     assert headline(table, nr=2) == (
@@ -343,7 +346,7 @@ def test_without_constrained_mpc_the_first_sentence_is_exactly_that() -> None:
     text = plant_verdict(pd.DataFrame([_relaxed("free")]), nr=1)
     assert text[0].startswith("No constrained MPC ran, so nothing is compared with it. `relaxed`")
     assert "no total IAE relative to constrained MPC (no complete pair of runs); " in text[0]
-    assert "timed window 10 µs over 1 of 1 scenarios" in text[0]
+    assert "timed window 10 µs (the median of each run's median step, over the 1 of 1 " in text[0]
 
 
 def test_a_law_that_never_completed_has_no_timed_window() -> None:
@@ -397,8 +400,8 @@ def test_pairs_of_arithmetics_are_listed_by_law_key_and_a_single_one_is_skipped(
 def test_a_zero_window_gives_no_ratio() -> None:
     text = "\n".join(plant_verdict(_table([_relaxed("free", step_us_median=0.0)]), nr=1))
     assert (
-        "timed window 0 µs over 1 of 1 scenarios (those where the law completed), speed ratio -"
-        in text
+        "timed window 0 µs (the median of each run's median step, over the 1 of 1 scenario "
+        "where the law completed), not compared with the fastest constrained backend" in text
     )
     assert "faster: not tested (a timed window of 0 µs: below the clock's resolution)." in text
 

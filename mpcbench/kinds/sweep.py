@@ -49,7 +49,7 @@ import pandas as pd
 from mpcbench import plants
 from mpcbench.controllers.types import TYPES, ControllerSpec
 from mpcbench.errors import InputError
-from mpcbench.formatting import fmt, strict_json
+from mpcbench.formatting import counted, fmt, strict_json
 from mpcbench.model import Plant, is_finite_number
 from mpcbench.output.atomic import write_atomically
 from mpcbench.output.tables import Table
@@ -138,17 +138,23 @@ def state_scale(plant: Plant, scenario: Scenario) -> np.ndarray:
     return np.where(scale > 0, scale, 1.0)
 
 
+BOUNDED_STATUSES = ("ok", "violated")
+"""Every step done, each input the law's own: not a fallback of a failed law or solver."""
+
+
 def outcome(result: RunResult) -> dict[str, object]:
     """A run's columns in runs.csv: who, its status, whether it stayed bounded (every
-    step done with a finite law) and within bounds, its violations and IAE."""
+    step done with the law's own finite input) and within bounds, the steps whose QP
+    answer failed its checks, its violations and IAE."""
     m = result.row
     return {
         "controller": result.controller.name,
         "solver": m["solver"],
         "status": m["status"],
         "steps": m["steps"],
-        "bounded": m["status"] in ("ok", "violated"),
+        "bounded": m["status"] in BOUNDED_STATUSES,
         "within_bounds": m["status"] == "ok",
+        "failed_steps": m.get("failed_steps", math.nan) + m.get("inaccurate_steps", math.nan),
         "max_viol_y": m.get("max_viol_y", math.nan),
         "max_viol_u": m.get("max_viol_u", math.nan),
         **{k: v for k, v in m.items() if k.startswith("iae_y")},
@@ -399,7 +405,7 @@ def _relative_costs(spec: Sweep, frame: pd.DataFrame, axes: list[str]) -> pd.Ser
         for axis in case:
             same = same[(same[axis] == row[axis]) | (same[axis].isna() & pd.isna(row[axis]))]
         baseline = same if len(same) else nominal
-        if not row["bounded"] or baseline.empty:
+        if not row["bounded"] or baseline.empty or not baseline.iloc[0]["bounded"]:
             return math.nan
         b = baseline.iloc[0]
         return float(np.mean([row[c] / b[c] for c in iae if b[c] > 0]))
@@ -434,6 +440,7 @@ def sweep_table(spec: Sweep, frame: pd.DataFrame) -> Table:
             "statuses": ", ".join(f"{s} {n}" for s, n in sorted(counts.items())),
             "bounded_share": float(rows["bounded"].mean()),
             "within_bounds_share": float(rows["within_bounds"].mean()),
+            "failed_steps": int(rows["failed_steps"].fillna(0).sum()),
             "relative_cost_median": float(cost.median()) if len(cost) else math.nan,
         }
         records.append(record)
@@ -446,6 +453,7 @@ def sweep_table(spec: Sweep, frame: pd.DataFrame) -> Table:
                 record["statuses"],
                 f"{record['bounded_share']:.0%}",
                 f"{record['within_bounds_share']:.0%}",
+                str(record["failed_steps"]),
                 fmt(record["relative_cost_median"]),
             )
         )
@@ -457,9 +465,13 @@ def sweep_table(spec: Sweep, frame: pd.DataFrame) -> Table:
         "statuses",
         "bounded",
         "within bounds",
+        "solver-failed steps",
         "relative cost",
     )
-    title = "Per grid and controller: statuses, bounded, within bounds, relative cost"
+    title = (
+        "Per grid and controller: statuses, bounded, within bounds, solver-failed steps, "
+        "relative cost"
+    )
     return Table("sweep", title, header, tuple(cells), pd.DataFrame(records))
 
 
@@ -474,14 +486,16 @@ def summary_markdown(spec: Sweep, frame: pd.DataFrame, table: Table) -> str:
         spec.description,
         "",
         f"Base study `{spec.study.name}`, scenario `{spec.scenario.name}`, plant "
-        f"`{spec.study.plant.name}`; {len(frame)} runs"
+        f"`{spec.study.plant.name}`; {counted(len(frame), 'run')}"
         + (" (the nominal case, then each grid's product of axes):" if spec.nominal else ":"),
         "",
         *grids,
         "",
-        "Bounded: every step done with a finite law (status `ok` or `violated`). Within "
-        "bounds: status `ok`. Relative cost: mean over outputs of IAE over that of the first "
-        "constrained controller on the same case (median over the bounded runs).",
+        "Bounded: every step done, each input the law's own finite answer (status `ok` or "
+        "`violated`). Within bounds: status `ok`. Solver-failed steps: steps whose QP answer "
+        "failed its checks (a fallback or an unchecked answer was applied), summed over the "
+        "runs. Relative cost: mean over outputs of IAE over that of the first constrained "
+        "controller on the same case, where both runs are bounded (median over those runs).",
         "",
     ]
     return "\n".join(lines + table.markdown()).rstrip() + "\n"

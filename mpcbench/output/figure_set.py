@@ -4,7 +4,9 @@
   one per constrained formulation whose backends agree (mpcbench.output.agreement; a
   backend that differs is drawn on its own), and the constant-weight MPC;
 - per study, the ECDF of every per-step timed window, one line per controller and
-  backend, and the Dolan-More performance profile of the run medians over scenarios;
+  backend, and, over at least PROFILE_MIN_SCENARIOS scenarios, the Dolan-More
+  performance profile of the run medians (fewer give a staircase of a few levels that
+  the shifted geometric mean table says better);
 - for a readings study, small multiples of the outputs for every reading.
 
 A figure that cannot be drawn is recorded (file, error); the others and every table are
@@ -30,13 +32,15 @@ from mpcbench.output.figures import (
     scenario_overlay,
     timing_ecdf,
 )
-from mpcbench.output.tables import FAILED_STATUSES, result_order
+from mpcbench.output.tables import result_order
 from mpcbench.run import RunResult
 from mpcbench.studyfile import Study
 
 FAMILIES = {"relaxed": "relaxed", "unconstrained": "unconstrained"}
 """Controller type to overlay family; every other type is constrained MPC."""
 OVERLAY_NOTE = "constrained backends whose closed loops agree (within 1e-5) are drawn once"
+PROFILE_MIN_SCENARIOS = 5
+"""A performance profile over fewer problems is a staircase of that many levels."""
 
 
 @dataclass
@@ -45,12 +49,15 @@ class FigureSet:
     """(file name, what it shows)"""
     failures: list[tuple[str, str]] = field(default_factory=list)
     """(file name, error)"""
+    skipped: list[tuple[str, str]] = field(default_factory=list)
+    """(what, why it was not drawn)"""
 
     def markdown(self) -> list[str]:
         lines = ["## Figures", ""]
         lines += [f"- [{caption}](figures/{name})" for name, caption in self.drawn]
         if not self.drawn:
             lines.append("No figure was drawn.")
+        lines += [f"- {what}: not drawn ({why})" for what, why in self.skipped]
         if self.failures:
             lines += ["", "**Figures that could not be drawn** (everything else is written):", ""]
             lines += [f"- `{name}`: {error}" for name, error in self.failures]
@@ -93,17 +100,28 @@ def draw_figures(study: Study, results: list[RunResult], folder: Path, prefix: s
         series = timing_series(ordered)
         figures.draw(
             f"{prefix}{plant}__timing_ecdf.png",
-            "ECDF of every per-step timed window, all scenarios",
+            "ECDF of every per-step timed window, one panel per controller, all scenarios "
+            "pooled",
             folder,
             lambda path: timing_ecdf(series, path, f"{plant}: timed window per step"),
         )
         times = profile_times(ordered)
-        figures.draw(
-            f"{prefix}{plant}__performance_profile.png",
-            "Dolan-More performance profile of the run medians over the scenarios",
-            folder,
-            lambda path: performance_profile(times, path, f"{plant}: performance profile"),
-        )
+        if len(times) >= PROFILE_MIN_SCENARIOS:
+            figures.draw(
+                f"{prefix}{plant}__performance_profile.png",
+                "Dolan-More performance profile of the run medians over the scenarios "
+                "(solved: status `ok`)",
+                folder,
+                lambda path: performance_profile(times, path, f"{plant}: performance profile"),
+            )
+        else:
+            figures.skipped.append(
+                (
+                    "Dolan-More performance profile",
+                    f"{len(times)} scenario{'s' if len(times) != 1 else ''}, fewer than "
+                    f"{PROFILE_MIN_SCENARIOS}; the shifted geometric mean table ranks them",
+                )
+            )
     return figures
 
 
@@ -132,22 +150,24 @@ def reading_panels(runs: list[RunResult]) -> list[tuple[str, str, object]]:
     return [(r.controller.name, status_cell(pd.Series(r.row)), r.trajectory) for r in named]
 
 
-def timing_series(runs: list[RunResult]) -> list[tuple[str, np.ndarray]]:
-    pooled: dict[str, list[np.ndarray]] = {}
+def timing_series(runs: list[RunResult]) -> list[tuple[str, str, np.ndarray]]:
+    """(controller, backend, every timed window in µs), pooled over the scenarios."""
+    pooled: dict[tuple[str, str], list[np.ndarray]] = {}
     for run in runs:
-        label = f"{run.controller.name} / {run.row.get('solver')}"
+        key = (run.controller.name, str(run.row.get("solver")))
         window = run.trajectory.step_ns / 1e3  # type: ignore[union-attr]
-        pooled.setdefault(label, []).append(window[np.isfinite(window)])
-    return [(label, np.concatenate(parts)) for label, parts in sorted(pooled.items())]
+        pooled.setdefault(key, []).append(window[np.isfinite(window)])
+    return [(c, b, np.concatenate(parts)) for (c, b), parts in sorted(pooled.items())]
 
 
 def profile_times(runs: list[RunResult]) -> pd.DataFrame:
-    """Scenarios x (controller / backend): the run's median window, NaN where it failed
-    (the rule of the shifted geometric mean, mpcbench.output.tables)."""
+    """Scenarios x (controller / backend): the run's median window where the run solved
+    the problem (status `ok`), NaN where it did not: a run that broke a bound or whose
+    solver failed is not solved, however fast."""
     records: dict[str, dict[str, float]] = {}
     for run in runs:
         row = run.row
-        failed = row.get("status") in FAILED_STATUSES or not bool(row.get("complete", True))
-        value = np.nan if failed else float(row.get("step_us_median", np.nan))  # type: ignore[arg-type]
+        solved = row.get("status") == "ok" and bool(row.get("complete", True))
+        value = float(row.get("step_us_median", np.nan)) if solved else np.nan  # type: ignore[arg-type]
         records.setdefault(run.scenario, {})[f"{run.controller.name} / {row.get('solver')}"] = value
     return pd.DataFrame.from_dict(records, orient="index").sort_index()

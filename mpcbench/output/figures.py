@@ -44,13 +44,17 @@ ROW_IN = 2.0  # one row of time axes in an overlay
 GRID_COLUMNS = 3
 GRID_ROW_IN = 1.5  # one output's axis in a readings panel
 GRID_TITLE_IN = 0.25  # a readings panel's title
-ECDF_SIZE_IN = (12.0, 6.5)
+ECDF_COLUMNS = 3
+ECDF_ROW_IN = 2.5  # one row of ECDF panels
 PROFILE_SIZE_IN = (12.0, 6.5)
 MAX_SIGNALS = 4
 """Outputs (and inputs) drawn per figure; a plant with more says so in the figure."""
 
 WEIGHT_CAP = 1e100
 WEIGHT_FLOOR = 1e-100
+WEIGHT_SPAN_QUANTILE = 0.05
+"""A weight axis spans each line's 5 %-95 % range (a decade beyond); rarer excursions
+are drawn clipped."""
 SN_CAP = 2.0
 """S_N above this is drawn clipped: what matters is the region around the limit 1."""
 RANGE_PAD = 1.0
@@ -69,8 +73,12 @@ FAMILIES = {"relaxed": "-", "constrained": "--", "unconstrained": ":"}
 """Line style per controller family, the same in every panel."""
 PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#17becf")
 """tab10 without red (bounds) and grey (notes)."""
-LIGHT_PALETTE = ("#aec7e8", "#ffbb78", "#98df8a", "#c5b0d5", "#c49c94", "#f7b6d2", "#dbdb8d")
+EXTRA_PALETTE = ("#e6ab02", "#000080", "#00a087")
+"""Hues beyond tab10's that are none of its own lighter shades (light blue next to blue
+reads as the same line)."""
 CYCLE_STYLES = ("-", "--", ":", "-.")
+ECDF_PALETTE = (*PALETTE, *EXTRA_PALETTE, "#000000", "#d62728", "#7f7f7f", "#ff1493", "#8b4513")
+"""16 distinct colours, one per backend of a timing ECDF (no bounds are drawn there)."""
 REFERENCE_COLOUR = "black"
 BOUND_COLOUR = "#d62728"
 SHADE_ALPHA = 0.12
@@ -245,13 +253,30 @@ def _curve(line: Line, colour: str, values: np.ndarray) -> Curve:
 
 
 def _draw_weights(ax: Axes, curves: list[Curve], name: str) -> bool:
-    """One weight of every line that has them, on a log axis within the weight caps."""
+    """One weight of every line that has them, on a log axis within the weight caps and
+    the range where the lines spend their time (weight_limits)."""
     ax.set_yscale("log")
-    clipped = _draw_curves(ax, curves, (WEIGHT_FLOOR, WEIGHT_CAP), name, held=True)
+    clipped = _draw_curves(ax, curves, weight_limits(curves), name, held=True)
     if not any(np.isfinite(curve.values).any() for curve in curves):
         ax.set_ylim(1.0, 10.0)  # nothing to autoscale a log axis on
     ax.set_ylabel(f"{name} (log)")
     return clipped
+
+
+def weight_limits(curves: list[Curve]) -> tuple[float, float]:
+    """From a decade below the lowest WEIGHT_SPAN_QUANTILE-quantile of any line to a
+    decade above the highest (1 - quantile) one, within the weight caps: a spike of a few
+    steps of one law is drawn clipped, with its note, instead of stretching the axis by
+    dozens of decades over every other line."""
+    lows, highs = [], []
+    for curve in curves:
+        values = curve.values[np.isfinite(curve.values) & (curve.values > 0)]
+        if values.size:
+            lows.append(np.quantile(values, WEIGHT_SPAN_QUANTILE))
+            highs.append(np.quantile(values, 1 - WEIGHT_SPAN_QUANTILE))
+    if not lows:
+        return WEIGHT_FLOOR, WEIGHT_CAP
+    return max(WEIGHT_FLOOR, min(lows) / 10), min(WEIGHT_CAP, max(highs) * 10)
 
 
 def _draw_curves(
@@ -429,33 +454,93 @@ def _hide_unused(axes: np.ndarray, panels: int, ny: int) -> None:
 # --- timing --------------------------------------------------------------------------
 
 
-def timing_ecdf(series: list[tuple[str, np.ndarray]], path: Path, title: str = "") -> None:
-    """Share of steps whose timed window is at most x microseconds, one line per
-    (controller, backend) label (values in µs); the legend runs fastest median first."""
-    fig, ax = plt.subplots(figsize=ECDF_SIZE_IN, dpi=DPI, layout="constrained")
+def ecdf_size_in(panels: int) -> tuple[float, float]:
+    """ECDF_COLUMNS panels a row under the title."""
+    return WIDTH_IN, TITLE_IN + -(-max(panels, 1) // ECDF_COLUMNS) * ECDF_ROW_IN
+
+
+def timing_ecdf(series: list[tuple[str, str, np.ndarray]], path: Path, title: str = "") -> None:
+    """Share of steps whose timed window is at most x microseconds: one panel per
+    controller (fastest median first), one line per backend in a colour that is the
+    backend's in every panel, and the fastest line of all in grey in every other panel
+    to compare with. Values in µs, pooled over every step of every scenario."""
+    kept = [(c, b, _positive(values)) for c, b, values in series]
+    controllers = _by_fastest(kept)
+    colours = backend_colours(sorted({b for _, b, _ in kept}))
+    fastest = min(kept, key=lambda item: _median(item[2]), default=None)
+    fig, axes = plt.subplots(
+        -(-max(len(controllers), 1) // ECDF_COLUMNS),
+        ECDF_COLUMNS,
+        figsize=ecdf_size_in(len(controllers)),
+        dpi=DPI,
+        layout="constrained",
+        sharex=True,
+        sharey=True,
+        squeeze=False,
+    )
     try:
-        kept = [(label, _positive(values)) for label, values in series]
-        kept.sort(key=lambda item: np.median(item[1]) if item[1].size else np.inf)
-        for index, (label, values) in enumerate(kept):
-            colour, style = _cycle(index)
-            text = _ecdf_label(label, values)
-            if values.size:
-                shown = np.clip(values, *TIME_LIMITS_US)
-                ax.ecdf(shown, color=colour, ls=style, lw=1.4, label=text)
-            else:
-                ax.plot([], [], color=colour, ls=style, label=text)
-        ax.set_xscale("log")
-        if not any(values.size for _, values in kept):
-            ax.set_xlim(1.0, 10.0)  # nothing to autoscale a log axis on
-        ax.set_ylim(0.0, 1.02)
-        ax.set_xlabel("timed window per step [µs] (log)")
-        ax.set_ylabel("share of steps at most x")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.set_title(title or "Per-step timed window, ECDF")
-        _side_legend(fig, ax)
+        for ax, controller in zip(axes.flat, controllers, strict=False):
+            lines = [(b, v) for c, b, v in kept if c == controller]
+            _draw_ecdf_panel(ax, controller, lines, colours, fastest)
+        for ax in axes.flat[len(controllers) :]:
+            ax.set_visible(False)
+        first = axes.flat[0]
+        first.set_xscale("log")
+        if not any(values.size for _, _, values in kept):
+            first.set_xlim(1.0, 10.0)  # nothing to autoscale a log axis on
+        first.set_ylim(0.0, 1.02)
+        fig.supxlabel("timed window per step [µs] (log)", fontsize=9)
+        fig.supylabel("share of steps at most x", fontsize=9)
+        fig.suptitle(
+            (title or "Per-step timed window, ECDF")
+            + ": one panel per controller; medians over every step of every scenario",
+            fontsize=10,
+        )
         fig.savefig(path, dpi=DPI)
     finally:
         plt.close(fig)
+
+
+def backend_colours(backends: list[str]) -> dict[str, tuple[str, str]]:
+    """Colour (and, past the palette, line style) per backend: distinct within a figure."""
+    return {
+        name: (ECDF_PALETTE[i % len(ECDF_PALETTE)], CYCLE_STYLES[i // len(ECDF_PALETTE) % 4])
+        for i, name in enumerate(backends)
+    }
+
+
+def _median(values: np.ndarray) -> float:
+    return float(np.median(values)) if values.size else np.inf
+
+
+def _by_fastest(kept: list[tuple[str, str, np.ndarray]]) -> list[str]:
+    """Controllers in order of their fastest backend's median."""
+    best: dict[str, float] = {}
+    for controller, _, values in kept:
+        best[controller] = min(best.get(controller, np.inf), _median(values))
+    return sorted(best, key=lambda c: (best[c], c))
+
+
+def _draw_ecdf_panel(
+    ax: Axes,
+    controller: str,
+    lines: list[tuple[str, np.ndarray]],
+    colours: dict[str, tuple[str, str]],
+    fastest: tuple[str, str, np.ndarray] | None,
+) -> None:
+    if fastest is not None and fastest[0] != controller and fastest[2].size:
+        label = f"fastest: {fastest[0]} / {fastest[1]} ({fmt(_median(fastest[2]))} µs)"
+        ax.ecdf(np.clip(fastest[2], *TIME_LIMITS_US), color="0.6", lw=1.0, ls=":", label=label)
+    for backend, values in sorted(lines, key=lambda item: _median(item[1])):
+        colour, style = colours[backend]
+        text = _ecdf_label(backend, values)
+        if values.size:
+            ax.ecdf(np.clip(values, *TIME_LIMITS_US), color=colour, ls=style, lw=1.4, label=text)
+        else:
+            ax.plot([], [], color=colour, ls=style, label=text)
+    ax.set_title(controller, fontsize=9, loc="left")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="best", fontsize=6, framealpha=0.8, edgecolor="none")
 
 
 def _ecdf_label(label: str, values: np.ndarray) -> str:
@@ -538,7 +623,7 @@ def _side_legend(fig: Figure, ax: Axes) -> None:
 
 def _colour(index: int) -> str:
     """Distinct colours per overlay line, strong ones first."""
-    colours = PALETTE + LIGHT_PALETTE
+    colours = PALETTE + EXTRA_PALETTE
     return colours[index % len(colours)]
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mpcbench.formatting import fmt, strict_json
+from mpcbench.formatting import counted, fmt, strict_json
 from mpcbench.output.agreement import path_agreement
 from mpcbench.output.atomic import write_atomically
 from mpcbench.output.figure_set import FigureSet, draw_figures
@@ -241,8 +241,9 @@ def what_was_run(
     threads = blas.get("threads_in_timed_loop") if isinstance(blas, dict) else None
     lines = ["## What was run", ""]
     lines.append(
-        f"- **Plant** `{plant.name}` ({plant.description}): {plant.n} states, {plant.nu} "
-        f"inputs, {plant.nr} outputs, Ts = {fmt(float(plant.Ts))} s."
+        f"- **Plant** `{plant.name}` ({plant.description}): {counted(plant.n, 'state')}, "
+        f"{counted(plant.nu, 'input')}, {counted(plant.nr, 'output')}, "
+        f"Ts = {fmt(float(plant.Ts))} s."
     )
     lines.append(
         "- **Scenarios**: "
@@ -257,7 +258,7 @@ def what_was_run(
         + ", ".join(f"`{name}`" for name in controllers)
         + f"; **backends and paths** ({len(backends)}): "
         + ", ".join(f"`{name}`" for name in backends)
-        + f"; {len(results)} runs."
+        + f"; {counted(len(results), 'run')}."
     )
     lines.append(
         f"- **Machine**: {environment.get('cpu', '-')}, {environment.get('cpu_count', '-')} "

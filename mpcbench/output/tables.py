@@ -27,9 +27,10 @@ from mpcbench.run import RunResult
 
 SGM_SHIFT_US = 10.0
 """Shift of the shifted geometric mean, in microseconds."""
-FAILED_STATUSES = ("error", "law-failed", "diverged")
+FAILED_STATUSES = ("error", "law-failed", "solver-failed", "diverged")
 """Runs whose timing counts as a failure in the shifted geometric mean (with an
-incomplete run): the law gave no usable input sequence for the whole scenario."""
+incomplete run): the law gave no usable input sequence for the whole scenario, or its
+solver failed on some step, so part of the time is that of the fallback path."""
 FAILURE_PENALTY = 10.0
 """A failed run's time in the shifted geometric mean: this factor times the slowest
 median window of any successful run in the study."""
@@ -455,8 +456,8 @@ def sgm_table(slug: str, metrics: pd.DataFrame) -> Table | None:
     note = (
         f"Shifted geometric mean of each run's median timed window over the scenarios, shift "
         f"{SGM_SHIFT_US:g} µs: exp(mean(log(t + {SGM_SHIFT_US:g}))) - {SGM_SHIFT_US:g}. A run "
-        f"that raised, failed its law, diverged or stopped early counts at "
-        f"{FAILURE_PENALTY:g} x the slowest successful median window of the study. "
+        "that raised, failed its law or its solver on any step, diverged or stopped early "
+        f"counts at {FAILURE_PENALTY:g} x the slowest successful median window of the study. "
         "'relative' divides by the best, so the fastest is 1 (qpbenchmark's convention). "
         "Speed is not correctness: 'runs not ok' counts the runs that violated a bound or "
         "failed (their statuses are in the tables above)."
