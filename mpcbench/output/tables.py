@@ -378,6 +378,8 @@ def _floor_note(rows: list[dict[str, object]]) -> str:
 TIMING_NOTE = (
     "The timed window is the same for every law (docs/timing.md): from the measured state, "
     "reference and bounds to the applied input, including the law's own history update. "
+    "Each row is one run on this scenario, so 'window median' is over that run's steps "
+    "(the verdict takes the median of these over the scenarios). "
     "'solve' is the solver's own call inside it (a QP backend's solve; the closed form's "
     "linear algebra; the compiled path's C call), 'update' a QP backend's data update, "
     "'rest of window' the window minus both (QP data, weights, input extraction). 'verify' "
