@@ -1,9 +1,13 @@
 """`run-study [STUDY.toml ...]`: run studies and write results/<name>/;
 `run-study report RESULTS_DIR`: re-render a results folder from its run store.
 
+This module imports the runner, CasADi and the solvers; `run-study --help` and
+`--version` are answered before it is imported (mpcbench.usage, mpcbench.__main__).
+
 Exit codes (docs/cli.md): 0 every run produced its result (whatever the law did: ok,
-violated, law-failed, diverged); 1 some runs raised (status error), results written;
-2 bad input, nothing run; 130 interrupted (Ctrl-C), finished runs kept in the run store.
+violated, law-failed, diverged); 1 some runs raised (status error), results written, or
+a write failed (a full disk), finished runs kept in the run store; 2 bad input, nothing
+run; 130 interrupted (Ctrl-C), finished runs kept in the run store.
 """
 
 from __future__ import annotations
@@ -12,21 +16,20 @@ import argparse
 import logging
 import sys
 from dataclasses import dataclass, replace
-from importlib import metadata
+from functools import partial
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from mpcbench import solvers
+from mpcbench import qp_export, solvers
 from mpcbench.controllers.types import DEFAULT_READING, TYPES
-from mpcbench.errors import InputError
+from mpcbench.errors import InputError, OutputError, UnreadableStoreFile
 from mpcbench.executors import EXECUTORS, Executor
 from mpcbench.formulations.relaxed import READINGS
 from mpcbench.kinds import KINDS
 from mpcbench.plants import BUNDLED
 from mpcbench.progress import Progress
 from mpcbench.run import (
-    ONLY_KEYS,
     RunItem,
     RunOptions,
     RunResult,
@@ -37,22 +40,26 @@ from mpcbench.run import (
     recorded_environment,
     select,
 )
-from mpcbench.signals import raise_if_interrupted, sigint_held
+from mpcbench.signals import announce_interrupted, raise_if_interrupted, sigint_blocked
 from mpcbench.store import RunStore
 from mpcbench.studyfile import kind_of, read_file
+from mpcbench.usage import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILED_RUNS,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    INTERRUPTED,
+    PAPER_STUDIES,
+    parse,
+    version_line,
+)
 
 STUDIES_DIR = Path(__file__).resolve().parent.parent / "studies"
-PAPER_STUDIES = ("paper_tape.toml", "paper_jet.toml")
-EXIT_OK, EXIT_FAILED_RUNS, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 REPORT_RECORD = "report"
 """The run store entry that lets `run-study report` re-render a folder: the kind, its
 spec, the options, the environment the runs were made in, and every run's key in order
 (runs that raised, which the store does not keep, inline)."""
-EXIT_CODES = (
-    "exit codes: 0 every run gave its result (ok, violated, law-failed or diverged); "
-    "1 some runs raised (status error; results written); 2 bad input (nothing run); "
-    "130 interrupted (finished runs kept; run the same command again to resume)"
-)
+WRITE_FAILED = "finished runs are kept in the run store; make room and run the same command again"
 LOG = logging.getLogger("mpcbench")
 
 
@@ -64,24 +71,26 @@ class Loaded:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    report = bool(argv) and argv[0] == "report"
-    args = (_report_parser() if report else _parser()).parse_args(argv[1:] if report else argv)
+    return run(*parse(sys.argv[1:] if argv is None else argv))
+
+
+def run(args: argparse.Namespace, command: str) -> int:
+    """The command `usage.parse` read (usage.COMMANDS); its exit code."""
     _configure_logging(args)
     try:
-        # Held for the whole command: a thread a backend starts while files are planned
-        # inherits the block (mpcbench.signals); a Ctrl-C waits for the next safe point.
-        with sigint_held():
+        # Blocked for the whole command: a thread a backend starts while files are
+        # planned inherits the block (mpcbench.signals).
+        with sigint_blocked():
             try:
-                return _report(args) if report else _main(args)
+                return {"run": _main, "report": _report, "export-qp": _export_qp}[command](args)
             except InputError as exc:
                 LOG.error("error: %s", exc)
                 return EXIT_BAD_INPUT
+            except OutputError as exc:  # a full disk: what was stored before it is kept
+                LOG.error("error: %s; %s", exc, WRITE_FAILED)
+                return EXIT_FAILED_RUNS
     except KeyboardInterrupt:  # outside a run: loading, or writing the tables
-        LOG.error(
-            "interrupted; finished runs are kept in the run store, run the same command "
-            "again to resume"
-        )
+        announce_interrupted(partial(LOG.error, INTERRUPTED))
         return EXIT_INTERRUPTED
 
 
@@ -98,7 +107,7 @@ def _configure_logging(args: argparse.Namespace) -> None:
 
 def _main(args: argparse.Namespace) -> int:
     if args.version:
-        print(f"run-study (mpcbench) {metadata.version('mpcbench')}")
+        print(version_line())
         return EXIT_OK
     if args.list or args.list_readings:
         if args.studies:
@@ -125,6 +134,7 @@ def _main(args: argparse.Namespace) -> int:
         if args.dry_run:
             print(dry_run(plans, [_out_dir(args, item) / "runs" for item, _ in plans]))
             return EXIT_OK
+        executor.check()  # a --scheduler that does not answer: bad input, nothing run
         stores = [RunStore(_out_dir(args, item) / "runs") for item, _ in plans]
         for store in stores:
             store.prepare()  # an unwritable results folder fails here, not after the runs
@@ -141,6 +151,7 @@ def _selected(
     keeps nothing at all is an error naming what the studies have."""
     if not only:
         return plans
+    _check_only_names([i for _, items in plans for i in items], only)
     kept = [(item, select(items, only)) for item, items in plans]
     if not any(items for _, items in kept):
         present = {
@@ -153,6 +164,20 @@ def _selected(
         if not items:
             LOG.warning("%s: --only selects none of its runs; skipped", item.path)
     return [(item, items) for item, items in kept if items]
+
+
+def _check_only_names(items: list[RunItem], only: dict[str, set[str]]) -> None:
+    """Every `--only KEY=NAME` must name something the runs have, also when another name
+    of the same key does: a misspelt name would otherwise narrow the run silently."""
+    for key, names in only.items():
+        present = {str(n) for item in items if (n := item_names(item)[key]) is not None}
+        unknown = sorted(names - present)
+        if unknown:
+            terms = " ".join(f"--only {key}={name}" for name in unknown)
+            raise InputError(
+                f"{terms}: selects no run (no {key} is named {' or '.join(unknown)}; the "
+                f"{key}s are {', '.join(sorted(present))})"
+            )
 
 
 def _run(
@@ -173,13 +198,16 @@ def _run(
         finally:
             progress.close()
         if executed.interrupted:
-            LOG.error(
-                "interrupted: %d of %d runs of %s are kept in %s; run the same command "
-                "again to resume",
-                len(executed.results),
-                executed.total,
-                name,
-                store.folder,
+            announce_interrupted(
+                partial(
+                    LOG.error,
+                    "interrupted: %d of %d runs of %s are kept in %s; run the same command "
+                    "again to resume",
+                    len(executed.results),
+                    executed.total,
+                    name,
+                    store.folder,
+                )
             )
             return EXIT_INTERRUPTED
         entries = [
@@ -215,25 +243,12 @@ def _check(plans: list[tuple[Loaded, list[RunItem]]]) -> int:
 def _report(args: argparse.Namespace) -> int:
     """Re-render RESULTS_DIR's tables, figures and manifest from its run store."""
     folder: Path = args.results
-    store = RunStore(folder / "runs")
-    if not (folder / "runs").is_dir():
-        inside = sorted(p.parent.name for p in folder.glob("*/runs"))
-        hint = f" (did you mean one of its study folders: {', '.join(inside)}?)" if inside else ""
-        raise InputError(f"{folder}: no run store (runs/); run the study into it first{hint}")
-    store.prepare()
+    store = _open_store(folder)
     try:
-        record = store.get(REPORT_RECORD)
-        if not isinstance(record, dict) or record.get("kind") not in KINDS:
-            raise InputError(
-                f"{folder}: its run store has no report record; run the study again with "
-                "this version of run-study (stored runs are reused)"
-            )
-        results = _stored_results(store, record["entries"], folder)
-        only = parse_only(args.only)
-        if only:
-            results = [r for r in results if r.item is not None and select([r.item], only)]
-            if not results:
-                raise InputError(f"--only {' '.join(args.only)}: selects no run of {folder}")
+        record = _report_record(store, folder)
+        results = _selected_results(
+            _stored_results(store, record["entries"], folder), args.only, folder
+        )
         kind = KINDS[record["kind"]]
         options = replace(record["options"], only=record["options"].only + tuple(args.only))
         summary = kind.write(record["spec"], results, folder, options, record["environment"])
@@ -244,10 +259,74 @@ def _report(args: argparse.Namespace) -> int:
         store.close()
 
 
+def _export_qp(args: argparse.Namespace) -> int:
+    """Write the QP sequences of RESULTS_DIR's constrained runs to --to (qp_export)."""
+    folder: Path = args.results
+    store = _open_store(folder)
+    try:
+        record = _report_record(store, folder)
+        keys = [entry for entry in record["entries"] if isinstance(entry, str)]
+        results = _stored_results(store, keys, folder)
+        selected = _selected_results(results, args.only, folder)
+        pairs = [(r, k) for r, k in zip(results, keys, strict=True) if r in selected]
+        names, skipped = qp_export.export([r for r, _ in pairs], [k for _, k in pairs], args.to)
+    finally:
+        store.close()
+    for why in skipped:
+        LOG.warning("not exported: %s", why)
+    print(f"{folder} -> {args.to}: {len(names)} QP sequences ({len(skipped)} runs skipped)")
+    return EXIT_OK
+
+
+def _open_store(folder: Path) -> RunStore:
+    if not (folder / "runs").is_dir():
+        inside = sorted(p.parent.name for p in folder.glob("*/runs"))
+        hint = f" (did you mean one of its study folders: {', '.join(inside)}?)" if inside else ""
+        raise InputError(f"{folder}: no run store (runs/); run the study into it first{hint}")
+    store = RunStore(folder / "runs")
+    store.prepare()
+    return store
+
+
+def _report_record(store: RunStore, folder: Path) -> dict[str, Any]:
+    try:
+        record = store.read(REPORT_RECORD)
+    except UnreadableStoreFile as exc:
+        raise InputError(
+            f"{exc}; run the study again to write it anew (stored runs are reused)"
+        ) from exc
+    if not isinstance(record, dict) or not _is_report_record(record):
+        raise InputError(
+            f"{folder}: its run store has no report record; run the study again with "
+            "this version of run-study (stored runs are reused)"
+        )
+    return record
+
+
+def _selected_results(results: list[RunResult], terms: list[str], folder: Path) -> list[RunResult]:
+    only = parse_only(terms)
+    if not only:
+        return results
+    _check_only_names([r.item for r in results if r.item is not None], only)
+    kept = [r for r in results if r.item is not None and select([r.item], only)]
+    if not kept:
+        raise InputError(f"--only {' '.join(terms)}: selects no run of {folder}")
+    return kept
+
+
+def _is_report_record(record: dict[str, Any]) -> bool:
+    """Whether a stored record has what `report` reads (one of another version may not)."""
+    fields = {"kind", "spec", "options", "environment", "entries"}
+    return fields <= set(record) and record["kind"] in KINDS
+
+
 def _stored_results(store: RunStore, entries: list[object], folder: Path) -> list[RunResult]:
     results, missing = [], 0
     for entry in entries:
-        result = store.get(entry) if isinstance(entry, str) else entry
+        try:
+            result = store.read(entry) if isinstance(entry, str) else entry
+        except UnreadableStoreFile:
+            result = None  # counted with the missing ones; a run of the study recomputes it
         if result is None:
             missing += 1
             continue
@@ -255,8 +334,9 @@ def _stored_results(store: RunStore, entries: list[object], folder: Path) -> lis
         results.append(result)
     if missing:
         raise InputError(
-            f"{folder}: {missing} of {len(entries)} runs are missing from its run store "
-            "(written by another version?); run the study again to recompute them"
+            f"{folder}: {missing} of {len(entries)} runs are missing from its run store or "
+            "unreadable (written by another version, or damaged); run the study again to "
+            "recompute them"
         )
     return results
 
@@ -316,114 +396,6 @@ def listing(readings_only: bool = False) -> str:
         ("Executors:", executors),
     )
     return "\n\n".join("\n".join([title, *lines]) for title, lines in sections)
-
-
-def _common(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--only",
-        action="append",
-        default=[],
-        metavar="KEY=NAME",
-        help=f"keep only runs with this {'/'.join(ONLY_KEYS)}; repeat it (same key: any of "
-        "the names; different keys: all must hold)",
-    )
-    noise = parser.add_mutually_exclusive_group()
-    noise.add_argument(
-        "-q", "--quiet", action="store_true", help="no progress bars, warnings and errors only"
-    )
-    noise.add_argument(
-        "-v", "--verbose", action="store_true", help="log every run's outcome and tracebacks"
-    )
-
-
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="run-study",
-        description="Run mpcbench studies. With no study file, runs the bundled paper studies "
-        f"({', '.join(PAPER_STUDIES)}). `run-study report RESULTS_DIR` re-renders a "
-        "results folder from its run store without running anything.",
-        epilog=EXIT_CODES,
-        allow_abbrev=False,
-    )
-    parser.add_argument("studies", nargs="*", type=Path, help="study TOML files")
-    parser.add_argument(
-        "--results-dir",
-        type=Path,
-        default=Path("results"),
-        help="folder that receives <study-name>/ (default: ./results)",
-    )
-    _common(parser)
-    parser.add_argument(
-        "--rerun",
-        action="store_true",
-        help="recompute every run, also those already in the run store",
-    )
-    parser.add_argument(
-        "--repeat",
-        type=int,
-        metavar="K",
-        help="record every run K times and report the spread (default: the study's, 1)",
-    )
-    parser.add_argument(
-        "--warmup",
-        type=int,
-        metavar="W",
-        help="untimed warm-up steps before each recorded run (default: the study's, 5)",
-    )
-    parser.add_argument(
-        "--executor",
-        choices=list(EXECUTORS),
-        default="serial",
-        help="where runs execute: "
-        + "; ".join(f"{name}: {text}" for name, text in EXECUTORS.items())
-        + ". Timing runs always run alone, one at a time",
-    )
-    parser.add_argument(
-        "--workers", type=int, metavar="K", help="worker processes for --executor local/dask"
-    )
-    parser.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786 (--executor dask)",
-    )
-    parser.add_argument(
-        "--check",
-        action="store_true",
-        help="validate the files (their plants, controllers, scenarios and warnings) and "
-        "print one line each; build, run and write nothing",
-    )
-    parser.add_argument(
-        "--dry-run",
-        action="store_true",
-        help="list the runs with their keys and whether they are stored, run nothing",
-    )
-    parser.add_argument(
-        "--list",
-        action="store_true",
-        help="list bundled studies, plants, controller types, QP backends (installed or "
-        "missing), readings and executors, and exit",
-    )
-    parser.add_argument(
-        "--list-readings",
-        action="store_true",
-        help="list the named readings of the relaxed weights and exit",
-    )
-    parser.add_argument("--version", action="store_true", help="print the version and exit")
-    return parser
-
-
-def _report_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="run-study report",
-        description="Re-render the tables, figures and manifest of a results folder from "
-        "its run store (results/<study>/runs/), running nothing. The tables come out "
-        "byte-identical to those the run wrote.",
-        epilog=EXIT_CODES,
-        allow_abbrev=False,
-    )
-    parser.add_argument("results", type=Path, metavar="RESULTS_DIR", help="e.g. results/paper_tape")
-    _common(parser)
-    return parser
 
 
 def _load(path: Path) -> Loaded:

@@ -2,7 +2,8 @@
 
 `run-study` maps them to exit codes (docs/cli.md): an `InputError` (bad study, plant or
 option; a missing solver or compiler asked for by name) is exit code 2 before any run
-starts; `Interrupted` is exit code 130 after the finished runs are kept.
+starts; an `OutputError` (a write that failed) is exit code 1; `Interrupted` is exit code
+130 after the finished runs are kept.
 """
 
 from __future__ import annotations
@@ -19,6 +20,17 @@ class InputError(MpcBenchError, ValueError):
 
 class SolverNotFound(InputError):
     """A backend was asked for by name but its package is not installed."""
+
+
+class UnreadableStoreFile(InputError):
+    """A run store file that exists but does not load: `run-study` computes its run again
+    with a warning; `run-study report` cannot re-render without it (exit code 2)."""
+
+
+class OutputError(MpcBenchError):
+    """A results folder or a run store file could not be written (a full disk, a lost
+    mount). Exit code 1: the runs stored before it are kept, nothing half-written is
+    left, and the same command resumes."""
 
 
 class CompilerUnavailable(MpcBenchError, RuntimeError):

@@ -16,9 +16,9 @@ manifest lists both per run.
 
 Local workers are forked where the platform can fork (they start in milliseconds with
 every module already imported; each builds its own formulations at its first run) and
-spawned elsewhere. They inherit the parent's blocked SIGINT, so Ctrl-C reaches the
-parent only, which stops waiting, terminates the workers and keeps what already came
-back.
+spawned elsewhere. They inherit the parent's blocked SIGINT and leave Ctrl-C to the
+parent (mpcbench.signals.leave_to_parent; a Ctrl-C on a terminal reaches them too): the
+parent stops waiting, terminates the workers and keeps what already came back.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from typing import Any, Protocol
 import threadpoolctl
 
 from mpcbench.errors import InputError
+from mpcbench.signals import leave_to_parent
 
 EXECUTORS = {
     "serial": "one run at a time in this process (the default)",
@@ -42,6 +43,10 @@ EXECUTORS = {
 }
 POLL_S = 0.2
 """How often the runner looks for finished runs (and for a pending Ctrl-C)."""
+SCHEDULER_TIMEOUT_S = 5
+"""How long `--scheduler ADDRESS` may take to answer (Dask's own default is 30 s): a
+scheduler on a reachable network answers within a second, and one that does not is bad
+input, found before any run starts."""
 
 
 Task = Callable[[Any], Any]
@@ -93,6 +98,12 @@ class Executor:
     def size(self) -> int:
         return 1 if self.name == "serial" else self.workers or os.cpu_count() or 1
 
+    def check(self) -> None:
+        """Connect once to `--scheduler`, so an address that does not answer is bad
+        input (within SCHEDULER_TIMEOUT_S) before any run starts."""
+        if self.name == "dask" and self.scheduler is not None:
+            connect(_dask(), self.scheduler).close()
+
     def open(self) -> Pool | None:
         if self.name == "local":
             return LocalPool(self.size)
@@ -115,9 +126,11 @@ def blas_threads_per_worker(workers: int) -> int:
     return max(1, (os.cpu_count() or 1) // workers)
 
 
-def _limit_threads(threads: int) -> None:
-    """Pool initializer: at most `threads` BLAS/OpenMP threads in this worker."""
+def _start_worker(threads: int) -> None:
+    """Pool initializer: at most `threads` BLAS/OpenMP threads in this worker, and
+    Ctrl-C left to the parent (no traceback of an interrupted worker)."""
     threadpoolctl.threadpool_limits(limits=threads)
+    leave_to_parent()
 
 
 class LocalPool:
@@ -130,7 +143,7 @@ class LocalPool:
         self.workers = workers
         context = multiprocessing.get_context(START_METHOD)
         threads = blas_threads_per_worker(workers)
-        self._pool = context.Pool(workers, _limit_threads, (threads,))
+        self._pool = context.Pool(workers, _start_worker, (threads,))
 
     def submit(self, task: Task, item: Any) -> Any:
         return self._pool.apply_async(task, (item,))
@@ -171,7 +184,7 @@ class DaskPool:
             )
             self._client = distributed.Client(self._cluster)
         else:
-            self._client = distributed.Client(scheduler)
+            self._client = connect(distributed, scheduler)
         self.workers = len(self._client.scheduler_info().get("workers", {})) or workers
 
     def submit(self, task: Task, item: Any) -> Any:
@@ -191,6 +204,23 @@ class DaskPool:
         self._client.close()
         if self._cluster is not None:
             self._cluster.close()
+
+
+def connect(distributed: Any, address: str) -> Any:
+    """A Dask client of the scheduler at `address`; one that does not answer within
+    SCHEDULER_TIMEOUT_S, or a malformed address, is an InputError naming it."""
+    try:
+        return distributed.Client(address, timeout=SCHEDULER_TIMEOUT_S)
+    except ValueError as exc:
+        raise InputError(
+            f"--scheduler {address}: not a scheduler address ({exc}); expected e.g. "
+            "tcp://10.0.0.5:8786"
+        ) from exc
+    except (OSError, TimeoutError) as exc:
+        raise InputError(
+            f"--scheduler {address}: no Dask scheduler answered within {SCHEDULER_TIMEOUT_S} s "
+            "(mpcbench.executors.SCHEDULER_TIMEOUT_S)"
+        ) from exc
 
 
 def _dask() -> Any:

@@ -16,12 +16,27 @@ def is_finite_number(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
+def _numbers(value: object) -> np.ndarray | None:
+    """`value` as a float array if it holds numbers only, else None: a string such as
+    "2.0" or true/false in a study file is an error, not converted."""
+    try:
+        data = np.array(value)
+    except ValueError:  # ragged nesting
+        return None
+    if data.dtype.kind == "O" and all(map(_is_real, data.flat)):  # an object array of floats
+        return data.astype(float)
+    return data.astype(float) if data.dtype.kind in "iuf" else None
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
+
+
 def as_matrix(value: object, field_name: str, shape: tuple[int | None, int | None]) -> np.ndarray:
     """Return `value` as a finite float matrix of `shape` (None = any), or raise InputError."""
-    try:
-        matrix = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{field_name}: expected a numeric matrix, got {value!r}") from exc
+    matrix = _numbers(value)
+    if matrix is None:
+        raise InputError(f"{field_name}: expected a numeric matrix, got {value!r}")
     if matrix.ndim != 2:
         raise InputError(f"{field_name}: expected a 2-D matrix, got {matrix.ndim}-D data")
     for axis, expected in enumerate(shape):
@@ -34,11 +49,11 @@ def as_matrix(value: object, field_name: str, shape: tuple[int | None, int | Non
 
 
 def as_vector(value: object, field_name: str, length: int) -> np.ndarray:
-    """Return `value` as a finite float vector of `length`, or raise InputError."""
-    try:
-        vector = np.array(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{field_name}: expected {length} numbers, got {value!r}") from exc
+    """Return `value` as a finite float vector of `length`, or raise InputError; a number
+    where a list is expected, or a nested list, is refused rather than reshaped."""
+    vector = _numbers(value)
+    if vector is None or vector.ndim != 1:
+        raise InputError(f"{field_name}: expected {length} numbers, got {value!r}")
     if vector.size != length:
         raise InputError(f"{field_name}: expected {length} numbers, got {vector.size}")
     if not np.all(np.isfinite(vector)):

@@ -41,10 +41,11 @@ from mpcbench.model import Plant
 from mpcbench.progress import Progress
 from mpcbench.provenance import code_hash, environment, package_versions
 from mpcbench.scenario import Scenario
-from mpcbench.signals import raise_if_interrupted, sigint_held
+from mpcbench.signals import raise_if_interrupted, sigint_blocked, sigint_held
 from mpcbench.simulate import Trajectory, simulate, timing_floor_ns
 from mpcbench.store import RunStore, run_key
-from mpcbench.studyfile import Study, Timing, check_timing
+from mpcbench.studyfile import Study, Timing, check_timing, check_timing_value
+from mpcbench.usage import ONLY_KEYS
 
 LOG = logging.getLogger("mpcbench")
 
@@ -130,13 +131,18 @@ class Executed:
 
 
 def study_items(study: Study, timing: Timing | None = None) -> list[RunItem]:
-    """Every (scenario, controller) of a study, timed as `timing` (default: the study's)."""
+    """Every (scenario, controller) of a study, timed as `timing` (default: the study's);
+    a warm-up longer than a scenario is cut to its length, the warm-up it gets."""
     timing = timing or study.timing
     return [
-        RunItem(study.name, study.plant, scenario, spec, timing)
+        RunItem(study.name, study.plant, scenario, spec, _warmup_within(timing, scenario))
         for scenario in study.scenarios
         for spec in study.controllers
     ]
+
+
+def _warmup_within(timing: Timing, scenario: Scenario) -> Timing:
+    return replace(timing, warmup_steps=min(timing.warmup_steps, scenario.steps))
 
 
 def run_study(study: Study, log: bool = True, timing: Timing | None = None) -> list[RunResult]:
@@ -150,7 +156,7 @@ def run_study(study: Study, log: bool = True, timing: Timing | None = None) -> l
 def recorded_environment() -> dict[str, object]:
     """What a results folder records of where its runs were made: commit, machine, BLAS,
     versions, and the QP backends installed and missing (mpcbench.provenance)."""
-    with sigint_held():  # importing a backend may start a thread pool: it inherits the block
+    with sigint_blocked():  # importing a backend may start a thread pool: it inherits the block
         backends = {"installed": solvers.installed(), "missing": solvers.missing()}
         return environment() | {"qp_backends": backends}
 
@@ -175,9 +181,9 @@ def execute(
     store.prepare()
     run = _Session(items, store, progress or Progress(len(items), enabled=False), log)
     executor = executor or Executor()
-    # SIGINT held for the whole loop: every thread or worker a run creates (a solver's
-    # pool, HiGHS, a spawned worker) inherits the block, so Ctrl-C can only wait here.
-    with sigint_held():
+    # SIGINT blocked for the whole loop: every thread or worker a run creates (a solver's
+    # pool, HiGHS, a spawned worker) inherits the block, so no solver's handler sees it.
+    with sigint_blocked():
         pending = run.take_stored(rerun)
         shared = [i for i in pending if not items[i].exclusive] if executor.size > 1 else []
         alone = [i for i in pending if i not in set(shared)]
@@ -235,7 +241,6 @@ class _Session:
         pool = executor.open()
         assert pool is not None, "a serial executor has no pool"
         handles = {pool.submit(run_one, self.items[i]): i for i in indices}
-        interrupted = False
         try:
             while handles:
                 raise_if_interrupted()
@@ -245,11 +250,10 @@ class _Session:
                     result.executor, result.concurrency = executor.name, pool.workers
                     self.keep(index, result)
                     self.progress.run_done()
-        except KeyboardInterrupt:
-            interrupted = True
-            raise
         finally:
-            pool.close(cancel=interrupted)
+            # Stopped early (Ctrl-C, or a store write that failed): the runs still out
+            # would be lost anyway, so the workers stop now instead of finishing them.
+            pool.close(cancel=bool(handles))
 
     def keep(self, index: int, result: RunResult) -> None:
         if result.row["status"] != "error":  # a run that raised is tried again next time
@@ -450,6 +454,14 @@ class RunOptions:
     only: tuple[str, ...] = ()
     """`--only` terms the runs were selected with (the summary says so)."""
 
+    def __post_init__(self) -> None:
+        for flag, key, value in (
+            ("--repeat", "repeat", self.repeat),
+            ("--warmup", "warmup_steps", self.warmup),
+        ):
+            if value is not None:
+                check_timing_value(key, value, flag)
+
     def timing(self, default: Timing) -> Timing:
         timing = Timing(
             warmup_steps=default.warmup_steps if self.warmup is None else self.warmup,
@@ -457,10 +469,6 @@ class RunOptions:
         )
         check_timing(timing, "run-study --repeat/--warmup")
         return timing
-
-
-ONLY_KEYS = ("controller", "solver", "reading", "scenario")
-"""What `run-study --only KEY=NAME` selects on."""
 
 
 def parse_only(terms: list[str]) -> dict[str, set[str]]:

@@ -8,7 +8,7 @@ import numpy as np
 import scipy.linalg
 
 from mpcbench.errors import InputError
-from mpcbench.model import Plant, as_vector, bound_sizes
+from mpcbench.model import Plant, as_vector, bound_sizes, is_finite_number
 
 MAX_STEPS = 100_000
 """Longest scenario in closed-loop steps: a run logs about a hundred numbers a step, and
@@ -171,12 +171,11 @@ def _with_defaults(
 
 
 def _step_index(t: object, Ts: float, field_name: str) -> int:
-    try:
-        t = float(t)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{field_name}: expected a time in seconds, got {t!r}") from exc
+    if not is_finite_number(t):  # "2.0", true, nan and inf are not times
+        raise InputError(f"{field_name}: expected a time in seconds (a finite number), got {t!r}")
+    t = float(t)  # type: ignore[arg-type]
     k = round(t / Ts)
-    if not np.isfinite(t) or t < 0 or abs(k * Ts - t) > 1e-9 * max(1.0, abs(t)):
+    if t < 0 or abs(k * Ts - t) > 1e-9 * max(1.0, abs(t)):
         raise InputError(f"{field_name}: expected a non-negative multiple of Ts = {Ts} s, got {t}")
     return k
 

@@ -99,18 +99,20 @@ def simulate(
     checks and fallback), S_N and logging are timed apart (verify_ns). S_N uses the
     controller's model. Garbage collection is off and BLAS is pinned to one thread
     during the loop. With `warmup_steps`, the controller first runs that many steps of
-    the scenario untimed (first-call costs, caches, JIT) and is then reset, so every
-    step of the recorded run is counted. With `noise_std` (a number or one per state),
-    the controller sees the state plus seeded Gaussian noise of that standard deviation
-    (state units); the plant, the log and the metrics use the true state. `on_step(k)`
-    (a progress bar) is called after each step's bookkeeping, inside verify_ns.
+    the scenario (at most all of them) untimed (first-call costs, caches, JIT) and is
+    then reset, so every step of the recorded run is counted. With `noise_std` (a number
+    or one per state), the controller sees the state plus seeded Gaussian noise of that
+    standard deviation (state units); the plant, the log and the metrics use the true
+    state. `on_step(k)` (a progress bar) is called after each step's bookkeeping, inside
+    verify_ns.
 
     A run that stops early (the plant left its scale, or a law failure under the
     'stop' policy) logs the state at the stopping step as a last row without an input.
     """
     true_plant = simulated_plant or plant
+    warmup_steps = min(warmup_steps, scenario.steps)  # recorded as run: no more steps exist
     if warmup_steps:
-        _warm_up(true_plant, scenario, controller, min(warmup_steps, scenario.steps))
+        _warm_up(true_plant, scenario, controller, warmup_steps)
     K = scenario.steps
     n, nu, nr = plant.n, plant.nu, plant.nr
     x_log = np.zeros((K, n))

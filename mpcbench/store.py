@@ -8,15 +8,19 @@ The key (`run_key`) hashes the plant matrices (nominal and simulated), the scena
 arrays, the controller's type, name, settings and backend, the timing protocol, the
 noise, the package versions and a hash of the package's source (mpcbench.provenance);
 change any of them and the run is computed again. A file is written to a temporary name
-and renamed into place, so a killed writer leaves no half-file under a key. A lock file
+and renamed into place, so a killed writer leaves no half-file under a key; a file
+damaged anyway (a file system that lost its tail) is computed again, with a warning
+naming it, and a write that fails (a full disk) leaves nothing. A lock file
 keeps a second process out of the same results folder. The store holds pickles the
 runner wrote itself; do not load stores from elsewhere.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import logging
 import os
 import pickle
 from pathlib import Path
@@ -24,7 +28,8 @@ from typing import IO, Any
 
 import numpy as np
 
-from mpcbench.errors import InputError
+from mpcbench.errors import InputError, OutputError, UnreadableStoreFile
+from mpcbench.signals import critical
 
 try:
     import fcntl
@@ -33,6 +38,7 @@ except ImportError:  # Windows: no lock; one process per results folder is then 
 
 FORMAT = 1
 """Bumped when what a stored run holds changes; older files are then recomputed."""
+LOG = logging.getLogger("mpcbench")
 
 
 def fingerprint(value: Any) -> Any:
@@ -102,25 +108,51 @@ class RunStore:
             self._lock = None
 
     def get(self, key: str) -> Any | None:
+        """The result stored under `key`, or None: none stored, or its file unreadable,
+        which a warning names; either way the run is computed again."""
+        try:
+            return self.read(key)
+        except UnreadableStoreFile as exc:
+            LOG.warning("warning: %s; its run is computed again", exc)
+            return None
+
+    def read(self, key: str) -> Any | None:
+        """As `get`, but a file that exists and does not load (truncated by a full disk
+        or a crash, edited, or from another version) raises UnreadableStoreFile."""
         if self.folder is None:
             return None
         path = self.folder / f"{key}.pkl"
         try:
             with path.open("rb") as file:
                 stored = pickle.load(file)
-        except (OSError, EOFError, pickle.UnpicklingError, AttributeError, ImportError):
-            return None  # missing, or unreadable: computed again
-        if not isinstance(stored, dict) or stored.get("key") != key:
+        except FileNotFoundError:
             return None
+        except Exception as exc:  # a damaged pickle can raise almost any exception
+            raise UnreadableStoreFile(
+                f"{path}: unreadable (truncated, corrupt or from another version: "
+                f"{type(exc).__name__})"
+            ) from exc
+        if not isinstance(stored, dict) or stored.get("key") != key:
+            return None  # renamed from another key: not this run
         return stored["result"]
 
+    @critical()  # a Ctrl-C waits for the file to be whole or gone (mpcbench.signals)
     def put(self, key: str, result: Any) -> None:
+        """Store `result` under `key`: all of it or, when the write fails (a full disk),
+        nothing, with an OutputError naming the file."""
         if self.folder is None:
             return
         path = self.folder / f"{key}.pkl"
         temporary = path.with_suffix(f".{os.getpid()}.tmp")
-        with temporary.open("wb") as file:
-            pickle.dump({"key": key, "result": result}, file, protocol=pickle.HIGHEST_PROTOCOL)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, path)
+        try:
+            with temporary.open("wb") as file:
+                pickle.dump({"key": key, "result": result}, file, protocol=pickle.HIGHEST_PROTOCOL)
+                file.flush()
+                os.fsync(file.fileno())
+            os.replace(temporary, path)
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                temporary.unlink(missing_ok=True)
+            raise OutputError(
+                f"run store {self.folder}: cannot write {path.name} ({exc.strerror or exc})"
+            ) from exc

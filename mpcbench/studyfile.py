@@ -66,11 +66,27 @@ from mpcbench.model import Plant
 from mpcbench.paper import PAPER_CASES
 from mpcbench.plants import get_plant
 from mpcbench.plants.plant_file import plant_from_table
-from mpcbench.scenario import Scenario
+from mpcbench.scenario import MAX_STEPS, Scenario
 
 COMMON_FIELDS = {"type", "name", "N"}
 SUMMARY_KINDS = ("default", "readings")
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
+MAX_NAME_LENGTH = 64
+"""Longest study, suite, plant, scenario or controller name. Names become parts of file
+names, and a file name holds at most 255 bytes (ext4, APFS, NTFS): the longest the
+results hold are trajectories/<plant>__<scenario>__<controller>__<solver>.csv (3 x 64 +
+20 + 10 = 222) and, in a suite, figures/<study>__<plant>__<scenario>__readings.png
+(3 x 64 + 18 = 210); results/<name> is staged as .<name>.<pid>.tmp beside it."""
+MAX_REPEAT = 1000
+"""Largest `repeat`: every repeat keeps its trajectory until the run ends (timing pools
+them all), and 1000 repeats of one 120-step paper_tape run (alamir on OSQP) take about
+25 s here, so the study's 90 runs most of an hour."""
+TIMING_LIMITS = {
+    "warmup_steps": (0, MAX_STEPS, "mpcbench.scenario.MAX_STEPS, the longest scenario"),
+    "repeat": (1, MAX_REPEAT, "mpcbench.studyfile.MAX_REPEAT"),
+}
+"""Lowest and highest value of each timing field, and where the highest comes from. A
+warm-up longer than a scenario is cut to its length (`RunItem.timing` says so)."""
 
 
 @dataclass(frozen=True)
@@ -95,10 +111,18 @@ def timing_from_dict(data: object, where: str = "study.timing") -> Timing:
 
 
 def check_timing(timing: Timing, where: str) -> None:
-    for key, low in (("warmup_steps", 0), ("repeat", 1)):
-        value = getattr(timing, key)
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise InputError(f"{where}.{key}: expected an integer >= {low}, got {value!r}")
+    for key in TIMING_LIMITS:
+        check_timing_value(key, getattr(timing, key), f"{where}.{key}")
+
+
+def check_timing_value(key: str, value: object, where: str) -> None:
+    """`value` of the timing field `key` an integer within TIMING_LIMITS, or an InputError:
+    an unbounded repeat or warm-up would run until killed."""
+    low, high, source = TIMING_LIMITS[key]
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise InputError(f"{where}: expected an integer >= {low}, got {value!r}")
+    if value > high:
+        raise InputError(f"{where}: {value} is above the supported maximum {high} ({source})")
 
 
 @dataclass(frozen=True)
@@ -145,7 +169,7 @@ def read_file(path: Path) -> tuple[dict[str, Any], str]:
         raise InputError(f"study file {path} does not exist")
     raw = path.read_bytes()
     try:
-        data = tomllib.loads(raw.decode("utf-8"))
+        data = tomllib.loads(raw.decode("utf-8-sig"))  # an editor's byte-order mark is fine
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise InputError(f"study file {path}: not valid TOML: {exc}") from exc
     return data, hashlib.sha256(raw).hexdigest()
@@ -277,11 +301,17 @@ def _as_input_error(where: str, function: Any, *args: Any) -> Any:
         raise InputError(f"{where}: a value has the wrong type or form ({exc})") from exc
 
 
-def check_name(name: object, field_name: str) -> str:
-    """Names become parts of file names: letters, digits and . + - _ only, no '__'."""
+def check_name(name: object, field_name: str, limit: int = MAX_NAME_LENGTH) -> str:
+    """Names become parts of file names: letters, digits and . + - _ only, no '__', at
+    most `limit` characters (MAX_NAME_LENGTH)."""
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or "__" in name:
         raise InputError(
             f"{field_name}: expected a name of letters, digits and . + - _ (no '__'), got {name!r}"
+        )
+    if len(name) > limit:
+        raise InputError(
+            f"{field_name}: {name[:16]}... is {len(name)} characters, at most {limit} (names "
+            "become parts of file names, which hold at most 255 bytes)"
         )
     return name
 
@@ -410,6 +440,11 @@ def _backend_names(value: Any, kind: str, where: str) -> tuple[list[str], list[s
             raise InputError(f"{where}.solvers: none of {suits} is installed")
         return names, warnings
     for name in _name_list(value, where):
+        if name not in solvers.REGISTRY:
+            raise InputError(
+                f"{where}.solvers: unknown solver {name!r}; expected some of "
+                f"{list(solvers.REGISTRY)}"
+            )
         if not solvers.is_installed(name):
             try:
                 solvers.make_backend(name)  # raises SolverNotFound with the install hint

@@ -195,8 +195,9 @@ def test_infeasible_steps_apply_the_fallback_and_the_run_goes_on(solver: str) ->
     scenario = _infeasible_scenario(plant)
     traj = _run(plant, scenario, "alamir", 10, [10.0, 100.0], solver)
     row = run_metrics(traj)
-    # Every step is done, and the unreachable speed bound is reported as broken.
-    assert row["status"] == "violated" and row["steps"] == scenario.steps
+    # Every step is done, the unreachable speed bound is reported as broken, and the run
+    # is `solver-failed`: its inputs from step 10 on are the fallback's, not the law's.
+    assert row["status"] == "solver-failed" and row["steps"] == scenario.steps
     assert row["complete"] and row["viol_steps_y"] > 0 and row["viol_steps_u"] == 0
     assert row["failed_steps"] > 0
     failed = [k for k, s in enumerate(traj.status) if s == "failed"]

@@ -7,6 +7,7 @@ A small real sweep (kind = "sweep": the tape under seeded noise and model-mismat
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -153,7 +154,14 @@ def test_resume_across_executors(files: tuple[Path, Path], tmp_path: Path) -> No
     pd.testing.assert_frame_equal(pd.read_csv(out / "sweep" / "runs.csv"), whole)
 
 
+CTRL_C_S = 2.0
+"""How soon after Ctrl-C the command must have ended (tests/test_runner.py)."""
+
+
 def test_ctrl_c_under_a_pool_keeps_what_came_back(files: tuple[Path, Path], tmp_path: Path) -> None:
+    """Ctrl-C from a terminal reaches the workers too: they leave it to the parent, which
+    stops them and ends at once with one line (no worker's traceback) and exit code 130;
+    no process is left, and the same command takes the finished runs from the store."""
     _, sweep = files
     out = tmp_path / "interrupted"
     command = [sys.executable, "-m", "mpcbench", str(sweep), "--results-dir", str(out)]
@@ -164,18 +172,44 @@ def test_ctrl_c_under_a_pool_keeps_what_came_back(files: tuple[Path, Path], tmp_
         stderr=subprocess.PIPE,
         text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        process_group=0,
     )
     deadline = time.monotonic() + 120
     while not (out / "sweep" / "runs").is_dir() or _stored(out) < 1:
         assert process.poll() is None, process.communicate()[1]
         assert time.monotonic() < deadline
         time.sleep(0.02)
-    process.send_signal(signal.SIGINT)
+    start = time.monotonic()
+    os.killpg(process.pid, signal.SIGINT)  # the whole group, as a terminal's Ctrl-C
     _, stderr = process.communicate(timeout=60)
+    seconds = time.monotonic() - start
+    time.sleep(0.5)  # the workers' SIGTERM takes effect
+    left = _group_alive(process.pid)
     if process.returncode == 0:  # it finished before the signal arrived: nothing to test
         pytest.skip("the sweep finished before Ctrl-C")
     assert process.returncode == 130, stderr
-    assert "interrupted:" in stderr and "Traceback" not in stderr
+    assert seconds < CTRL_C_S, f"ended {seconds:.2f} s after Ctrl-C"
+    assert len(stderr.splitlines()) == 1 and "interrupted" in stderr, stderr
+    assert not left, f"processes outlived the command: {left}"
+    kept = _stored(out)
+    resumed = subprocess.run([*command, "-v"], env=_child_env(), capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"{kept} of {RUNS} runs taken from the store" in resumed.stderr
+
+
+def _group_alive(group: int) -> list[int]:
+    """Processes of the group still running (not zombies waiting for init), from /proc
+    (Linux; none found elsewhere); they are killed."""
+    alive = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError):
+            state, _, pgrp = stat.read_text().rpartition(")")[2].split()[:3]
+            if int(pgrp) == group and state != "Z":
+                alive.append(int(stat.parent.name))
+    for pid in alive:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    return alive
 
 
 @pytest.mark.parametrize(

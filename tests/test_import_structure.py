@@ -2,7 +2,7 @@
 
 Rules: no import circles; no import from a lower layer to a higher one (LAYERS); no
 import of another module's `_private` names; no imports inside functions (they hide
-cycles). Shares no code with the package.
+cycles) but the entry point's DEFERRED one. Shares no code with the package.
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ import pytest
 PACKAGE = Path(__file__).resolve().parent.parent / "mpcbench"
 
 LAYERS: list[tuple[str, ...]] = [
-    # leaves: errors, numbers and QP types, provenance, signals, the store, atomic writing
+    # leaves: errors, numbers and QP types, provenance, signals, the store, atomic writing,
+    # the command line's parsers (usage: --help must not import the layers above)
     (
         "errors",
         "tolerance",
@@ -27,6 +28,7 @@ LAYERS: list[tuple[str, ...]] = [
         "signals",
         "progress",
         "executors",
+        "usage",
         "store",
         "output",
         "output.atomic",
@@ -49,12 +51,17 @@ LAYERS: list[tuple[str, ...]] = [
         "output.readings_report",
         "output.report",
     ),
-    ("kinds",),
+    ("kinds", "qp_export", "qp_export_files"),
     ("cli",),
     ("__main__",),
 ]
 """Bottom to top. A module is in the layer of its longest listed prefix; it may import
 its own layer (no circles, checked apart) and the layers below."""
+DEFERRED = {("mpcbench.__main__", "mpcbench.cli")}
+"""The imports allowed inside a function: the entry point imports the runner only for a
+command that needs it, so that `--help` and `--version` start in milliseconds. The top
+layer imports nothing that could import it back, and the edge stays in GRAPH (checked
+for circles and layers)."""
 
 
 def module_name(path: Path) -> str:
@@ -148,7 +155,8 @@ def test_no_import_from_a_higher_layer(module: str) -> None:
 @pytest.mark.parametrize("module", sorted(MODULES))
 def test_no_private_names_and_no_function_local_imports(module: str) -> None:
     for target, names, at_top in imports(module):
-        assert at_top, f"{module}: imports {target} inside a function"
+        inside = not at_top and (module, target) not in DEFERRED
+        assert not inside, f"{module}: imports {target} inside a function"
         private = [n for n in names if n.startswith("_")]
         assert not private, f"{module}: imports private {private} from {target}"
 

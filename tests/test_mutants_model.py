@@ -48,8 +48,8 @@ def plant_1x1() -> Plant:
     return Plant(name="p", A=0.5 * one, B=one, C=one, Ts=1.0, **NAMES)  # type: ignore[arg-type]
 
 
-def test_as_vector_flattens_to_floats() -> None:
-    v = as_vector([[1, 2]], "v", 2)
+def test_as_vector_gives_floats() -> None:
+    v = as_vector([1, 2], "v", 2)
     assert (v.shape, v.dtype) == ((2,), np.float64)
 
 
@@ -57,6 +57,10 @@ def test_as_vector_flattens_to_floats() -> None:
     ("value", "message"),
     [
         (["a"], "v: expected 1 numbers, got ['a']"),
+        ([[1]], "v: expected 1 numbers, got [[1]]"),  # nested: refused, not flattened
+        (1.0, "v: expected 1 numbers, got 1.0"),  # a number where a list is expected
+        (["1.0"], "v: expected 1 numbers, got ['1.0']"),  # a string, not converted
+        ([True], "v: expected 1 numbers, got [True]"),
         ([1, 2], "v: expected 1 numbers, got 2"),
         ([np.inf], "v: contains NaN or inf"),
     ],

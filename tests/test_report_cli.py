@@ -9,6 +9,8 @@ from __future__ import annotations
 import hashlib
 import math
 import shutil
+import subprocess
+import sys
 from importlib import metadata
 from pathlib import Path
 
@@ -320,6 +322,31 @@ def test_help_shows_the_exit_codes(capsys: pytest.CaptureFixture[str]) -> None:
     text = " ".join(capsys.readouterr().out.split())
     for code in ("0 every run", "1 some runs raised", "2 bad input", "130 interrupted"):
         assert code in text
+
+
+HEAVY = ("casadi", "cvxpy", "numba", "matplotlib", "osqp", "proxsuite")
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [(["--help"], "exit codes:"), (["--version"], "run-study (mpcbench)"), (["--lis"], "")],
+    ids=["help", "version", "bad-option"],
+)
+def test_help_and_version_import_no_solver(args: list[str], expected: str) -> None:
+    """`run-study --help`, `--version` and a bad option answer before CasADi, cvxpy, numba,
+    matplotlib and the solvers are imported (seconds): `-X importtime` lists every module
+    the process imported."""
+    done = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "mpcbench", *args],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parent.parent,
+    )
+    assert done.returncode == (2 if args == ["--lis"] else 0), done.stderr
+    assert expected in done.stdout
+    lines = [line.rpartition("|")[2] for line in done.stderr.splitlines() if "|" in line]
+    imported = {line.strip().split(".")[0] for line in lines[1:]}  # [0] is the header
+    assert "mpcbench" in imported and not imported & set(HEAVY), sorted(imported & set(HEAVY))
 
 
 def test_no_progress_bar_off_a_terminal(

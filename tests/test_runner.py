@@ -3,6 +3,7 @@ bad input refused before any run, failing backends recorded, exit codes."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -84,18 +85,47 @@ def _run_study(study: Path, results: Path, *extra: str) -> subprocess.Popen[str]
         text=True,
         env=_child_env(),
         preexec_fn=_restore_sigint,
+        process_group=0,  # its own group, so `_ctrl_c` reaches its workers as a terminal would
     )
 
 
 def _threads_with_sigint_unblocked(pid: int) -> list[str]:
     """Threads of `pid` whose signal mask lets SIGINT (signal 2: bit 1 of SigBlk) in,
-    from /proc (Linux); empty where /proc does not exist."""
+    from /proc (Linux); empty where /proc does not exist. The watcher thread waiting in
+    sigwait is not one: the kernel lifts its block while it waits, and no handler runs."""
     unblocked = []
     for status in Path(f"/proc/{pid}/task").glob("*/status"):
         fields = dict(line.split(":\t", 1) for line in status.read_text().splitlines())
-        if not int(fields["SigBlk"], 16) & (1 << (signal.SIGINT - 1)):
+        waiting = "sigtimedwait" in (status.parent / "wchan").read_text()
+        if not int(fields["SigBlk"], 16) & (1 << (signal.SIGINT - 1)) and not waiting:
             unblocked.append(f"{fields['Name'].strip()} ({status.parent.name})")
     return unblocked
+
+
+CTRL_C_S = 2.0
+"""How soon after Ctrl-C the command must have ended: it ends within GRACE_S (0.5 s) of
+the signal wherever it is; the rest is slack for a loaded machine."""
+
+
+def _ctrl_c(process: subprocess.Popen[str]) -> tuple[float, list[str]]:
+    """SIGINT to the process group, as a terminal's Ctrl-C sends it: the seconds until the
+    command ended and its stderr lines; what the group has left is killed."""
+    start = time.monotonic()
+    os.killpg(process.pid, signal.SIGINT)
+    try:
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGKILL)
+    return time.monotonic() - start, stderr.splitlines()
+
+
+def _assert_ctrl_c_took(seconds: float, lines: list[str], process: subprocess.Popen) -> None:
+    assert process.returncode == 130, lines
+    assert seconds < CTRL_C_S, f"ended {seconds:.2f} s after Ctrl-C"
+    messages = [line for line in lines if "warning" not in line]
+    assert len(messages) == 1 and "run the same command again" in messages[0], lines
+    assert "interrupted" in messages[0], lines
 
 
 def _stored(results: Path, name: str) -> int:
@@ -178,9 +208,11 @@ bounds = [{BOUNDS}]
 def test_sigint_during_a_long_osqp_solve_keeps_finished_runs_and_exits_130(
     tmp_path: Path,
 ) -> None:
-    """Ctrl-C while OSQP (which installs its own SIGINT handler and returns early) solves:
-    the interrupted answer never becomes a result, the finished run stays stored, a
-    one-line message says how to resume, exit code 130. Then the same command resumes."""
+    """Ctrl-C while OSQP (which installs its own SIGINT handler and returns early) solves
+    steps of over a second: the solve is not cut, so its interrupted answer never becomes
+    a result; the command ends within the grace period anyway, the finished run stays
+    stored, a one-line message says how to resume, exit code 130; the store is free for
+    the same command again."""
     study = tmp_path / "long.toml"
     study.write_text(LONG_SOLVE)
     process = _run_study(study, tmp_path)
@@ -189,14 +221,92 @@ def test_sigint_during_a_long_osqp_solve_keeps_finished_runs_and_exits_130(
     # A signal sent to the process goes to any thread that does not block it, where
     # OSQP's own handler would take it: during a run, every thread must block SIGINT.
     unblocked = _threads_with_sigint_unblocked(process.pid)
-    process.send_signal(signal.SIGINT)
-    _, stderr = process.communicate(timeout=120)
-    assert process.returncode == 130, stderr
+    seconds, lines = _ctrl_c(process)
     assert unblocked == [], f"threads with SIGINT unblocked during a run: {unblocked}"
-    assert _stored(tmp_path, "long_solve") == 1
-    assert "interrupted: 1 of 3 runs" in stderr and "run the same command again" in stderr
-    assert "Traceback" not in stderr
+    _assert_ctrl_c_took(seconds, lines, process)
+    runs = tmp_path / "long_solve" / "runs"
+    assert _stored(tmp_path, "long_solve") == 1 and not list(runs.glob("*.tmp"))
     assert not (tmp_path / "long_solve" / "metrics.csv").exists()
+    again = subprocess.run(
+        [sys.executable, "-m", "mpcbench", str(study), "--results-dir", str(tmp_path)]
+        + ["--dry-run"],
+        capture_output=True,
+        text=True,
+    )
+    assert again.returncode == 0 and again.stdout.count(" stored ") == 1, again.stdout
+
+
+def _wait_for_file(path: Path, process: subprocess.Popen) -> None:
+    deadline = time.monotonic() + 120
+    while not path.exists():
+        assert process.poll() is None, process.communicate()
+        assert time.monotonic() < deadline, f"{path} never appeared"
+        time.sleep(0.02)
+
+
+@pytest.mark.parametrize("wait", ["pass", "time.sleep(1.0)"], ids=["busy", "sleeping"])
+def test_ctrl_c_stops_a_plant_file_that_never_returns(tmp_path: Path, wait: str) -> None:
+    """A `.py` plant whose plant() never returns, busy or asleep, while the study loads:
+    Ctrl-C ends the command at once with exit code 130 and one line; nothing is written."""
+    (tmp_path / "looping.py").write_text(
+        "import time\nfrom pathlib import Path\n\n\ndef plant():\n"
+        '    Path(__file__).with_name("plant.started").touch()\n'
+        f"    while True:\n        {wait}\n"
+    )
+    study = _study(tmp_path, SMALL.replace('plant = "tape_transport"', 'plant = "looping.py"'))
+    process = _run_study(study, tmp_path / "results")
+    _wait_for_file(tmp_path / "plant.started", process)
+    seconds, lines = _ctrl_c(process)
+    _assert_ctrl_c_took(seconds, lines, process)
+    assert not (tmp_path / "results").exists()
+
+
+JET_BOUNDS = (
+    "{t = 0.0, ymin = [-0.5, -1.0], ymax = [0.5, 1.0], umin = [-2.0, -2.0], umax = [2.0, 2.0]}"
+)
+LONG_BUILD = f"""
+name = "long_build"
+plant = "boeing747_lateral"
+[[controllers]]
+type = "unconstrained"
+N = 10
+q = [10.0, 10.0]
+r = [1.0, 1.0]
+[[controllers]]   # N = 100: CasADi takes seconds over the Hessian of the condensed QP
+type = "alamir"
+N = 100
+q = [10.0, 10.0]
+r = [1.0, 1.0]
+solvers = ["quadprog"]
+[timing]
+warmup_steps = 0
+[[scenarios]]
+name = "short"
+duration_s = 1.0
+reference = [{{t = 0.0, w = [0.0, 0.0]}}]
+bounds = [{JET_BOUNDS}]
+"""
+
+
+def test_ctrl_c_during_a_long_build_keeps_the_finished_run(tmp_path: Path) -> None:
+    """Ctrl-C while a controller is built (a CasADi call that does not return for
+    seconds): exit code 130 within the grace period, one line, the finished run stored,
+    and the same command takes it from the store."""
+    study = _study(tmp_path, LONG_BUILD)
+    process = _run_study(study, tmp_path)
+    _wait_for_runs(tmp_path, "long_build", 1, process)  # unconstrained done, alamir building
+    time.sleep(0.5)
+    seconds, lines = _ctrl_c(process)
+    _assert_ctrl_c_took(seconds, lines, process)
+    assert _stored(tmp_path, "long_build") == 1
+    again = subprocess.run(
+        [sys.executable, "-m", "mpcbench", str(study), "--results-dir", str(tmp_path)]
+        + ["--only", "controller=unconstrained", "-v"],
+        capture_output=True,
+        text=True,
+    )
+    assert again.returncode == 0, again.stderr
+    assert "1 of 1 runs taken from the store" in again.stderr
 
 
 # -- bad input: one clear error before any run starts -------------------------------------
@@ -224,14 +334,42 @@ def test_an_unwritable_results_directory_fails_before_running(tmp_path, capsys) 
             "import math\n\n\ndef plant():\n    return math.sqrt(-1)\n",
             r"bad_plant.py:5: ValueError",
         ),
+        ("import sys\n\nsys.exit(0)\n", r"bad_plant.py:3: SystemExit\(0\) would end run-study"),
+        ("import sys\n\n\ndef plant():\n    sys.exit(3)\n", r"bad_plant.py:5: SystemExit\(3\)"),
+        ("def plant():\n    raise SystemExit\n", r"bad_plant.py:2: SystemExit\(\)"),
+        (
+            "class Stop(BaseException):\n    pass\n\n\ndef plant():\n    raise Stop('now')\n",
+            r"bad_plant.py:6: Stop\('now'\) would end run-study",
+        ),
     ],
-    ids=["syntax-error", "raises"],
+    ids=["syntax-error", "raises", "exits-0", "exits-3-in-plant", "system-exit", "base-exception"],
 )
 def test_a_broken_plant_file_names_the_file_and_line(tmp_path, source, expected) -> None:
     (tmp_path / "bad_plant.py").write_text(source)
     text = SMALL.replace('plant = "tape_transport"', 'plant = "bad_plant.py"')
     with pytest.raises(InputError, match=expected):
         load_study(_study(tmp_path, text))
+
+
+@pytest.mark.parametrize(
+    ("source", "code", "expected"),
+    [
+        ("import sys\n\nsys.exit(0)\n", 2, "bad_plant.py:3: SystemExit(0) would end run-study"),
+        ("def plant():\n    raise KeyboardInterrupt\n", 130, "interrupted"),
+    ],
+    ids=["exits", "ctrl-c"],
+)
+def test_a_plant_file_that_exits_is_bad_input_before_any_run(
+    tmp_path: Path, capsys, source: str, code: int, expected: str
+) -> None:
+    """sys.exit(0) in a plant file would end run-study as a silent success: it is one line
+    of bad input instead, exit code 2, nothing written. A Ctrl-C there stays a Ctrl-C."""
+    (tmp_path / "bad_plant.py").write_text(source)
+    study = _study(tmp_path, SMALL.replace('plant = "tape_transport"', 'plant = "bad_plant.py"'))
+    assert main([str(study), "--results-dir", str(tmp_path / "results")]) == code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expected in err[0], err
+    assert not (tmp_path / "results").exists()
 
 
 def test_a_change_after_the_end_of_the_run_is_refused(tmp_path: Path) -> None:
@@ -342,7 +480,7 @@ def test_injected_solver_failures_are_recorded_and_the_study_completes(
     for result in by_solver["osqp"]:
         statuses = result.trajectory.status
         assert [k for k, s in enumerate(statuses) if s != "ok"] == [3, 4]  # the fallback steps
-        assert result.row["status"] in ("ok", "violated")
+        assert result.row["status"] == "solver-failed" and result.row["failed_steps"] == 2
     for result in by_solver["daqp"]:
         assert result.row["status"] == "error" and "injected crash at solve 6" in result.error
     assert [r.row["status"] for r in executed.failed] == ["error", "error"]

@@ -13,7 +13,7 @@ from typing import Literal
 import casadi as ca
 
 from mpcbench.errors import InputError
-from mpcbench.model import Plant
+from mpcbench.model import Plant, is_finite_number
 
 QForm = Literal["exp-product", "exp-times-c"]
 Distance = Literal["literal", "guarded"]
@@ -65,8 +65,13 @@ class Reading:
                 raise InputError(
                     f"reading.{name}: expected one of {list(options)}, got {getattr(self, name)!r}"
                 )
-        if not self.guard_eps > 0:
+        if not is_finite_number(self.guard_eps) or not self.guard_eps > 0:  # nan, inf, "1e-3"
             raise InputError(f"reading.guard_eps: expected a positive number, got {self.guard_eps}")
+        for name in ("saturate_input", "preview"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError(
+                    f"reading.{name}: expected true or false, got {getattr(self, name)!r}"
+                )
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)

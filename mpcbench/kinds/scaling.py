@@ -25,7 +25,13 @@ from mpcbench.formatting import fmt, strict_json
 from mpcbench.output.atomic import write_atomically
 from mpcbench.output.tables import Table
 from mpcbench.run import RunItem, RunOptions, RunResult, recorded_environment, study_items
-from mpcbench.studyfile import Study, check_name, study_from_dict, timing_from_dict
+from mpcbench.studyfile import (
+    MAX_NAME_LENGTH,
+    Study,
+    check_name,
+    study_from_dict,
+    timing_from_dict,
+)
 
 FIELDS = {"name", "kind", "description", "seed", "n", "nu", "N", "steps", "relaxed_paths"}
 FIELDS |= {"solvers", "sparse_solvers", "timing", "compiled_max"}
@@ -57,13 +63,15 @@ def load(path: Path, data: dict[str, Any], sha256: str) -> Scaling:
 
     def ints(key: str) -> tuple[int, ...]:
         value = data.get(key)
-        if (
-            not isinstance(value, list)
-            or not value
-            or not all(isinstance(v, int) and v >= 1 for v in value)
-        ):
+        if not isinstance(value, list) or not value or not all(_integer(v, 1) for v in value):
             raise InputError(f"scaling.{key}: expected a non-empty list of positive integers")
         return tuple(value)
+
+    def integer(key: str, default: int, low: int) -> int:
+        value = data.get(key, default)
+        if not _integer(value, low):
+            raise InputError(f"scaling.{key}: expected an integer >= {low}, got {value!r}")
+        return value
 
     def names(key: str, default: list[str]) -> tuple[str, ...]:
         value = data.get(key, default)
@@ -75,18 +83,28 @@ def load(path: Path, data: dict[str, Any], sha256: str) -> Scaling:
     if not paths or set(paths) - set(SOLVER_NAMES):
         raise InputError(f"scaling.relaxed_paths: expected some of {list(SOLVER_NAMES)}")
     compiled_max = data.get("compiled_max", {})
-    if not isinstance(compiled_max, dict) or set(compiled_max) - {"n", "N"}:
-        raise InputError("scaling.compiled_max: expected a table with n and/or N")
+    if (
+        not isinstance(compiled_max, dict)
+        or set(compiled_max) - {"n", "N"}
+        or not all(_integer(v, 1) for v in compiled_max.values())
+    ):
+        raise InputError(
+            "scaling.compiled_max: expected a table with n and/or N, positive integers"
+        )
     timing = data.get("timing", {})
     timing_from_dict(timing, "scaling.timing")
+    n, nu, N = ints("n"), ints("nu"), ints("N")
+    longest_case = len(f"-n{max(n)}-nu{max(nu)}-N{max(N)}")  # the cases' study names
     return Scaling(
-        name=check_name(data.get("name", "scaling"), "scaling.name"),
+        name=check_name(
+            data.get("name", "scaling"), "scaling.name", MAX_NAME_LENGTH - longest_case
+        ),
         description=str(data.get("description", "")),
-        seed=int(data.get("seed", 0)),
-        n=ints("n"),
-        nu=ints("nu"),
-        N=ints("N"),
-        steps=int(data.get("steps", 20)),
+        seed=integer("seed", 0, 0),
+        n=n,
+        nu=nu,
+        N=N,
+        steps=integer("steps", 20, 3),
         relaxed_paths=paths,
         solvers=names("solvers", []),
         sparse_solvers=names("sparse_solvers", []),
@@ -95,6 +113,11 @@ def load(path: Path, data: dict[str, Any], sha256: str) -> Scaling:
         source=Path(path),
         sha256=sha256,
     )
+
+
+def _integer(value: object, low: int) -> bool:
+    """An integer >= low as TOML writes one (not true/false, not 2.0 or "2")."""
+    return isinstance(value, int) and not isinstance(value, bool) and value >= low
 
 
 def random_plant(n: int, nu: int, seed: int) -> dict[str, Any]:
@@ -205,7 +228,8 @@ def write(
     environment: dict[str, object],
 ) -> str:
     timing = options.timing(timing_from_dict(spec.timing, "scaling.timing"))
-    spec = replace(spec, timing={"warmup_steps": timing.warmup_steps, "repeat": timing.repeat})
+    warmup = min(timing.warmup_steps, spec.steps)  # as run: cut to the cases' length
+    spec = replace(spec, timing={"warmup_steps": warmup, "repeat": timing.repeat})
     frame = frame_of(results)
     write_scaling(spec, frame, out_dir, environment)
     return growth_exponents(frame).to_string(index=False)

@@ -33,6 +33,7 @@ from mpcbench.output.tables import (
 )
 from mpcbench.paper import PAPER_CASES
 from mpcbench.run import RunResult, recorded_environment
+from mpcbench.scenario import Scenario
 from mpcbench.simulate import Trajectory
 from mpcbench.studyfile import Study, Suite
 from mpcbench.verdict import headline, plant_verdict
@@ -268,7 +269,7 @@ def what_was_run(
     )
     lines.append(f"- **Versions**: {versions}.")
     lines.append(
-        f"- **Timing**: {study.timing.warmup_steps} untimed warm-up steps, then "
+        f"- **Timing**: {_warmup_text(study, scenarios)}, then "
         f"{study.timing.repeat} recorded run{'s' if study.timing.repeat != 1 else ''} per "
         "controller and scenario (docs/timing.md)."
     )
@@ -279,6 +280,21 @@ def what_was_run(
             "mean and the figures cover the selected runs only."
         )
     return lines + [""]
+
+
+def _warmup(study: Study, scenario: Scenario) -> int:
+    """The warm-up a scenario's runs got: the study's, cut to the scenario's length."""
+    return min(study.timing.warmup_steps, scenario.steps)
+
+
+def _warmup_text(study: Study, scenarios: list[str]) -> str:
+    cut = [
+        f"`{s.name}` {s.steps}"
+        for s in study.scenarios
+        if s.name in scenarios and _warmup(study, s) < study.timing.warmup_steps
+    ]
+    text = f"{study.timing.warmup_steps} untimed warm-up steps"
+    return text + (f" (all the steps of the shorter scenarios: {', '.join(cut)})" if cut else "")
 
 
 def manifest(
@@ -302,7 +318,9 @@ def manifest(
             "harness_floor_us": _floor(results),
             "gc": "disabled in the loop",
             "warmup_steps": study.timing.warmup_steps,
-            "warmup": "untimed closed-loop steps, then the controller is reset",
+            "warmup_steps_by_scenario": {s.name: _warmup(study, s) for s in study.scenarios},
+            "warmup": "untimed closed-loop steps, then the controller is reset; a scenario "
+            "shorter than warmup_steps warms up over all its steps",
             "repeat": study.timing.repeat,
             "statistics": "per-step median/p95/p99/max pooled over the repeats; "
             "compute_s and total_s the median over the repeats",

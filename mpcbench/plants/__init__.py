@@ -61,7 +61,8 @@ def with_parameters(plant: Plant, parameters: dict[str, float]) -> Plant:
 
 def load_plant_file(path: Path) -> Plant:
     """The Plant returned by `plant()` of the Python file at `path`. A file that does
-    not compile or raises is an InputError naming the file and the line."""
+    not compile, raises or exits (sys.exit: it would end run-study as a success with
+    nothing run) is an InputError naming the file and the line; Ctrl-C stays Ctrl-C."""
     if path.is_dir():
         raise InputError(f"plant: {path} is a directory, expected a .py file")
     if not path.is_file():
@@ -83,6 +84,13 @@ def load_plant_file(path: Path) -> Plant:
     except Exception as exc:
         raise InputError(
             f"plant: {path}:{_line_in(path, exc)}: {type(exc).__name__}: {exc}"
+        ) from exc
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:  # SystemExit, or another that is not an error
+        raise InputError(
+            f"plant: {path}:{_line_in(path, exc)}: {exc!r} would end run-study; a plant "
+            "file must define plant() returning a Plant"
         ) from exc
     if not isinstance(result, Plant):
         raise InputError(f"plant: {path}: plant() returned {type(result).__name__}, not a Plant")

@@ -41,7 +41,7 @@ def load_toml(path: Path) -> Plant:
     if not path.is_file():
         raise InputError(f"plant: file {path} does not exist")
     try:
-        table = tomllib.loads(path.read_bytes().decode("utf-8"))
+        table = tomllib.loads(path.read_bytes().decode("utf-8-sig"))  # a byte-order mark is fine
     except UnicodeDecodeError as exc:
         raise InputError(f"plant: {path}: not UTF-8 text ({exc.reason})") from exc
     except tomllib.TOMLDecodeError as exc:

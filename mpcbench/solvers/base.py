@@ -7,6 +7,7 @@ The QP, its sign conventions and the checks of an answer live in mpcbench.qp.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Protocol
 
@@ -43,8 +44,8 @@ def merge_options(
     backend: str, options: dict[str, object], defaults: dict[str, object]
 ) -> dict[str, object]:
     """The backend's defaults updated by the study's options; unknown keys, and values
-    not of their default's kind (a number for a number, true/false for a flag, text for
-    text), are an error."""
+    not of their default's kind (a finite number for a number, true/false for a flag,
+    text for text), are an error."""
     unknown = sorted(set(options) - set(defaults))
     if unknown:
         raise InputError(
@@ -63,7 +64,9 @@ def _same_kind(value: object, default: object) -> bool:
     if isinstance(default, bool) or isinstance(value, bool):
         return isinstance(value, bool) and isinstance(default, bool)
     if isinstance(default, int | float):
-        return isinstance(value, int | float) and (
-            isinstance(default, float) or value == int(value)
+        return (
+            isinstance(value, int | float)
+            and math.isfinite(value)  # TOML's nan and inf are no tolerance or limit
+            and (isinstance(default, float) or value == int(value))
         )
     return default is None or isinstance(value, type(default))

@@ -14,6 +14,19 @@ Warm start reuses the previous primal-dual result (and ProxQP's mu/rho with it);
 start uses no initial guess. The first solve after setup is cold either way, because
 proxsuite 0.8.0 segfaults on WARM_START_WITH_PREVIOUS_RESULT when update() runs before
 any solve().
+
+Not deterministic run to run (DETERMINISTIC, SPREAD): proxsuite imports the build its
+CPU allows (proxsuite_pywrap_avx512 here, else _avx2, else the generic one), and the
+vectorised builds' answers depend on whether heap blocks proxsuite allocates inside its
+dense solver are 32-byte aligned; glibc's malloc only promises 16, so that changes from
+one process (or one run) to the next. The same captured sequence of 747 steps, replayed
+with every malloc placed at a fixed offset from a 64-byte boundary, is bit-identical
+every time at each offset, and gives one answer at offsets 0 and 32, another at 16 and
+48; the alignment of the arrays passed in does not matter. No setting removes it: cold
+starts and check_duality_gap off vary the same way; the PrimalLDLT backend does not,
+but takes 18 times the iterations. The generic build is bit-identical (any offset) but
+about 25 % slower per solve on the 747's soft problem (median 82 against 66 us), so
+the AVX-512 build is kept and the runs are declared non-deterministic.
 """
 
 from __future__ import annotations
@@ -26,6 +39,14 @@ from mpcbench.qp import QPShape, QPStep, Solution
 from mpcbench.solvers.base import Stopwatch, merge_options
 
 INFINITY = float(np.sqrt(np.finfo(float).max))
+
+DETERMINISTIC = False
+SPREAD = (
+    "heap alignment changes the last bits of warm-started solves (module docstring); over "
+    "8 clean runs of each paper study, the 747's alamir and alamir-soft rows differ by up "
+    "to 1.2e-11 relative in IAE/ISE and overshoot, below 1e-16 absolute in violations and "
+    "residuals; statuses, steps, iteration maxima and activity counts are identical"
+)
 
 DEFAULTS: dict[str, object] = {
     "eps_abs": 1e-9,
@@ -131,5 +152,8 @@ class ProxSuiteBackend:
             if self.warm_start
             else "NO_INITIAL_GUESS",
             "infinity": INFINITY,
+            "build": proxqp.__name__.removesuffix(".proxqp"),
+            "deterministic": DETERMINISTIC,
+            "spread": SPREAD,
             **self.options,
         }
