@@ -147,33 +147,33 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _report_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="run-study report",
-        description="Re-render the tables, figures and manifest of a results folder from "
-        "its run store (results/<study>/runs/), running nothing. The tables come out "
-        "byte-identical to those the run wrote.",
-        epilog=EXIT_CODES,
-        allow_abbrev=False,
+    return _folder_parser(
+        "report",
+        "Re-render the tables, figures and manifest of a results folder from its run store "
+        "(results/<study>/runs/), running nothing. The tables come out byte-identical to "
+        "those the run wrote.",
     )
-    parser.add_argument("results", type=Path, metavar="RESULTS_DIR", help="e.g. results/paper_tape")
-    _common(parser)
-    return parser
 
 
 def _export_parser() -> argparse.ArgumentParser:
+    parser = _folder_parser(
+        "export-qp",
+        "Write the QP of every step of RESULTS_DIR's constrained runs (those that solve a "
+        "QP through an mpcbench backend) to OUT as a qpbenchmark test set: one parquet and "
+        "one npz per run, index.json, mpcbench_closed_loop.py (the test set) and replay.py "
+        "(the sequences solved warm started). Each run is replayed untimed and must apply "
+        'its stored inputs. Needs the export extra: pip install "mpcbench[export]".',
+    )
+    parser.add_argument("--to", type=Path, required=True, metavar="OUT", help="folder to write")
+    return parser
+
+
+def _folder_parser(command: str, description: str) -> argparse.ArgumentParser:
+    """`run-study COMMAND RESULTS_DIR`: a command on a results folder's run store."""
     parser = argparse.ArgumentParser(
-        prog="run-study export-qp",
-        description="Write the QP of every step of RESULTS_DIR's constrained runs (those "
-        "that solve a QP through an mpcbench backend) to OUT as a qpbenchmark test set: "
-        "one parquet and one npz per run, index.json, mpcbench_closed_loop.py (the test "
-        "set) and replay.py (the sequences solved warm started). Each run is replayed "
-        "untimed and must apply its stored inputs. Needs the export extra: "
-        'pip install "mpcbench[export]".',
-        epilog=EXIT_CODES,
-        allow_abbrev=False,
+        prog=f"run-study {command}", description=description, epilog=EXIT_CODES, allow_abbrev=False
     )
     parser.add_argument("results", type=Path, metavar="RESULTS_DIR", help="e.g. results/paper_tape")
-    parser.add_argument("--to", type=Path, required=True, metavar="OUT", help="folder to write")
     _common(parser)
     return parser
 
