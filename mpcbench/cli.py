@@ -380,10 +380,11 @@ def listing(readings_only: bool = False) -> str:
         studies.append(f"  {path.name:28s} {kind_of(data, path):10s} {text}")
     plants = [f"  {name:24s} {module.plant().description}" for name, module in BUNDLED.items()]
     types = [f"  {name:24s} {kind.description}" for name, kind in TYPES.items()]
-    missing = solvers.missing()
+    missing, spread = solvers.missing(), solvers.nondeterministic()
     backends = [
         f"  {name:24s} "
         + (f"missing: {missing[name]}" if name in missing else f"installed  {info.description}")
+        + (f"\n  {'':24s} not deterministic run to run: {spread[name]}" if name in spread else "")
         for name, info in solvers.REGISTRY.items()
     ]
     executors = [f"  {name:24s} {text}" for name, text in EXECUTORS.items()]

@@ -221,6 +221,22 @@ def test_cvxpygen_is_cached_by_a_hash_of_the_problem_and_versions() -> None:
     assert parameters["generator"] == "cvxpygen" and parameters["eps_abs"] == 1e-8
 
 
+def test_a_cvxpygen_run_does_not_depend_on_the_runs_before_it() -> None:
+    """The generated OSQP workspace is static, one per process: every reset restarts it
+    (EmbeddedOSQP.restart), so a run gives the same bytes after other runs as alone."""
+    _cvxpygen_or_skip()
+    plant = _study("tape").plant
+
+    def run(name: str) -> Trajectory:  # not _cvxpy_run: that one is cached
+        return simulate(plant, _scenario("tape", name), _spec("tape", "cvxpygen").build(plant))
+
+    first = run("fig2")
+    run("tension_floor")  # before the fix, fig2 then started from its last iterate and rho
+    again = run("fig2")
+    assert first.u.tobytes() == again.u.tobytes()
+    assert list(first.extras["iterations"]) == list(again.extras["iterations"])
+
+
 # -- (4) the relaxed law's per-step problem in cvxpy ----------------------------------------
 
 
@@ -271,7 +287,7 @@ def test_infeasible_steps_apply_the_fallback_and_the_run_goes_on(fallback: str) 
     settings = AlamirSettings.checked(plant, 10, [10.0, 100.0], [1.0, 1.0])
     traj = simulate(plant, scenario, CvxpyMPC(plant, settings, "clarabel", fallback=fallback))
     row = run_metrics(traj)
-    assert row["status"] == "violated" and row["steps"] == scenario.steps and row["complete"]
+    assert row["status"] == "solver-failed" and row["steps"] == scenario.steps and row["complete"]
     assert row["failed_steps"] > 0 and row["viol_steps_y"] > 0 and row["viol_steps_u"] == 0
     failed = [k for k, s in enumerate(traj.status) if s == "failed"]
     if fallback == "hold":

@@ -169,7 +169,11 @@ def test_sigkill_at_a_random_run_then_resume_equals_an_uninterrupted_run(tmp_pat
     assert main([str(study), "--results-dir", str(tmp_path / "whole"), "--quiet"]) == 0
     after = pd.read_csv(interrupted / "small" / "metrics.csv")
     whole = pd.read_csv(tmp_path / "whole" / "small" / "metrics.csv")
-    pd.testing.assert_frame_equal(_non_timing(after), _non_timing(whole))
+    # To the last bit, but for backends declared non-deterministic (tests/test_determinism.py)
+    kept = ~whole["solver"].isin(list(solvers.nondeterministic()))
+    pd.testing.assert_frame_equal(
+        _non_timing(after)[kept], _non_timing(whole)[kept], check_exact=True
+    )
 
 
 # Loading casadi's qpOASES plugin starts a thread. That happens while the study is

@@ -48,8 +48,8 @@ data are not finite or whose solve raised applies the documented fallback, as
 ConstrainedMPC does (fallback "shifted-plan" or "hold", on_inaccurate "apply").
 
 Every reset builds a fresh Problem (untimed, as a QP backend's setup), so no warm start
-carries over from the warm-up or an earlier run; the generated solver's static workspace
-is the exception (cvxpygen keeps one per process). `RelaxedCvxpyProblem` is the relaxed
+carries over from the warm-up or an earlier run; the generated solver's workspace, static
+(one per process), is restarted there (`EmbeddedOSQP`). `RelaxedCvxpyProblem` is the relaxed
 law's per-step problem in cvxpy (nonnegative weight Parameters multiplying squared
 residuals, DPP through auxiliary residual variables), a cross-check of the closed form,
 not a fast path.
@@ -58,6 +58,7 @@ not a fast path.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import hashlib
 import importlib
 import importlib.metadata
@@ -75,7 +76,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
+from types import ModuleType, SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -146,11 +147,13 @@ SOLVERS: dict[str, CvxpySolver] = {
     ),
     "cvxpygen": CvxpySolver(
         "OSQP",
-        # The settings the generated cpg_solve exposes for OSQP. It resets every setting to
-        # OSQP's defaults at each call (eps 1e-3, no polishing: embedded OSQP has none), so
-        # they are passed at every solve, as a cvxpygen user must. Without polishing the
-        # answer is ADMM's own: eps 1e-7 failed the stationarity check at 71 of the 120
-        # tape fig2 steps; 1e-8 passes every paper-study step.
+        # The settings the generated cpg_solve exposes for OSQP, passed at every solve as
+        # a cvxpygen user does; the others are OSQP's defaults (set once per run here,
+        # EmbeddedOSQP; adaptive rho every 50 iterations, not by time; no polishing:
+        # embedded OSQP has none). Without polishing the answer is ADMM's own: eps 1e-7
+        # failed the stationarity check at 71 of the 120 tape fig2 steps while cpg_solve
+        # reset the settings at every call, and passes every paper-study step with them
+        # kept; 1e-8, at which the agreement with plain cvxpy was measured, is kept.
         {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iter": 400000},
         "cvxpygen: C generated for the same problem (OSQP embedded), compiled at setup",
     ),
@@ -505,15 +508,79 @@ def _version(package: str) -> str:
         return "missing"
 
 
+OSQP_DEFAULT_RHO = 0.1
+"""OSQP's default rho (OSQP_RHO), the one the generated workspace is factorised with."""
+
+
+class EmbeddedOSQP:
+    """The generated OSQP's workspace, static in the extension (one per process), reached
+    through the C symbols the extension exports (`solver`, `osqp_update_rho`,
+    `osqp_cold_start`; ctypes opens the loaded library again, the same handle).
+
+    Without it, two things carried over from earlier solves in the process: the last
+    iterate (a warm start from another run) and rho, which adaptive rho sets in the
+    factorised KKT and cpg_solve's per-call reset of every setting to OSQP's defaults
+    writes back to 0.1 in the settings alone. Each run depended on the runs before it
+    (the 747's bank_overshoot: at most 234,900 iterations a step alone, 334,225 after
+    fig5; repeats up to 8e-7 apart in u), and each rho update started from 0.1 instead of
+    the rho in use (the 747's fig5: median 450 iterations a step, 200 with the settings
+    kept, 175 for OSQP through cvxpy with the same settings). `restart` puts the
+    workspace in one state before every run, and makes cpg_solve's reset a no-op. The
+    extension is bound at the first restart (a run's reset), not when it is loaded."""
+
+    def __init__(self, package: str, solver_module: ModuleType) -> None:
+        self._package, self._solver_module = package, solver_module
+        self._bound: tuple[ModuleType, ctypes.c_void_p, Any, Any] | None = None
+
+    def restart(self) -> None:
+        """OSQP's default settings, rho refactorised at its default, the iterate zero."""
+        extension, solver, update_rho, cold_start = self._bind()
+        extension.set_solver_default_settings()
+        if update_rho(solver, OSQP_DEFAULT_RHO) != 0:
+            raise CompilerUnavailable(f"{TYPE}/cvxpygen: osqp_update_rho failed")
+        cold_start(solver)
+
+    def _bind(self) -> tuple[ModuleType, ctypes.c_void_p, Any, Any]:
+        if self._bound is None:
+            try:
+                extension = importlib.import_module(f"{self._package}.cpg_module")
+                library = ctypes.CDLL(str(extension.__file__))
+                solver = ctypes.c_void_p(ctypes.addressof(ctypes.c_char.in_dll(library, "solver")))
+                update_rho, cold_start = library.osqp_update_rho, library.osqp_cold_start
+            except (ImportError, OSError, ValueError, AttributeError) as exc:  # no symbol
+                raise CompilerUnavailable(
+                    f"{TYPE}/cvxpygen: cannot reach the workspace of {self._package}: {exc}"
+                ) from exc
+            update_rho.argtypes = [ctypes.c_void_p, ctypes.c_double]
+            update_rho.restype = ctypes.c_int
+            cold_start.argtypes, cold_start.restype = [ctypes.c_void_p], None
+            self._keep_settings(extension)
+            self._bound = (extension, solver, update_rho, cold_start)
+        return self._bound
+
+    def _keep_settings(self, extension: ModuleType) -> None:
+        """cpg_solve leaves the settings as the run's restart set them (it still sets
+        those passed to it at every call)."""
+        kept = SimpleNamespace(**{k: getattr(extension, k) for k in dir(extension)})
+        kept.set_solver_default_settings = _settings_kept
+        self._solver_module.cpg_module = kept
+
+
+def _settings_kept() -> None:
+    """cpg_solve's reset of the settings, replaced (EmbeddedOSQP._keep_settings)."""
+
+
 @dataclass
 class GeneratedSolver:
     """The cvxpygen-generated, compiled solver of one problem: `solve` is its cpg_solve
-    (register it on a problem built by `build_problem` with the same plant and settings)."""
+    (register it on a problem built by `build_problem` with the same plant and settings);
+    call `workspace.restart()` before each run."""
 
     solve: Any
     directory: Path
     compiled: bool
     compile_s: float | None
+    workspace: EmbeddedOSQP
 
     @property
     def method(self) -> str:
@@ -550,7 +617,8 @@ def generated_solver(
         module = _load(target, package)
     except (ImportError, OSError) as exc:
         raise CompilerUnavailable(f"{TYPE}/cvxpygen: cannot load {target}: {exc}") from exc
-    loaded = GeneratedSolver(module.cpg_solve, target, compiled, compile_s)
+    workspace = EmbeddedOSQP(package, module)
+    loaded = GeneratedSolver(module.cpg_solve, target, compiled, compile_s, workspace)
     _LOADED[key] = loaded
     return loaded
 
@@ -717,6 +785,7 @@ class CvxpyMPC(TwoPhaseStep):
         self.mpc = build_problem(self.plant, self.settings)
         set_parameters(self.mpc, np.asarray(x0, dtype=float), self._u_prev, w_tilde, bounds)
         if self.generated is not None:
+            self.generated.workspace.restart()
             self.mpc.problem.register_solve(self.generated.method, self.generated.solve)
         else:
             self.mpc.problem.get_problem_data(
@@ -809,11 +878,13 @@ class CvxpyMPC(TwoPhaseStep):
             "solver": SOLVERS[self.solver].cvxpy_name,
             "solver_version": _version(SOLVERS[self.solver].cvxpy_name.lower()),
             "warm_start": self.warm_start,
+            "deterministic": True,
             **self.options,
         }
         if self.generated is not None:
             method = self.generated.method
             solver |= {
+                "workspace": "static, restarted at every reset; settings kept between calls",
                 "generator": "cvxpygen",
                 "generator_version": _version("cvxpygen"),
                 "generated_code": str(self.generated.directory),

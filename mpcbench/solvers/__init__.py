@@ -1,7 +1,9 @@
 """Registry of QP backends: one module each, constructed by name.
 
 A backend whose package is missing is listed by `missing()` with its install hint;
-asking for it by name raises SolverNotFound with that hint.
+asking for it by name raises SolverNotFound with that hint. Each backend module declares
+whether it is deterministic run to run (`DETERMINISTIC`, and the measured `SPREAD` where
+it is not; `nondeterministic()`).
 """
 
 from __future__ import annotations
@@ -139,6 +141,22 @@ def installed() -> list[str]:
 def missing() -> dict[str, str]:
     """Backends that cannot run here, with their install hints."""
     return {name: info.install for name, info in REGISTRY.items() if not is_installed(name)}
+
+
+def nondeterministic() -> dict[str, str]:
+    """Installed backends whose module declares `DETERMINISTIC = False`, each with the
+    spread it measured (`SPREAD`): their non-timing results may differ from one run to
+    the next. Every other backend gives the same bytes run to run
+    (tests/test_determinism.py)."""
+    spreads = {}
+    for name in installed():
+        try:
+            module = importlib.import_module(f"mpcbench.solvers.{_info(name).module}")
+        except ImportError:  # broken install: make_backend says so when it is asked for
+            continue
+        if not module.DETERMINISTIC:
+            spreads[name] = str(module.SPREAD)
+    return spreads
 
 
 def make_backend(

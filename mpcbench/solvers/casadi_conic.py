@@ -50,6 +50,8 @@ from mpcbench.solvers.base import Stopwatch, merge_options
 
 PLUGINS = ("qpoases", "hpipm", "piqp")
 
+DETERMINISTIC = True  # bit-identical run to run (tests/test_determinism.py)
+
 DEFAULTS: dict[str, dict[str, object]] = {
     "qpoases": {
         # qpOASES' relative termination tolerance of the homotopy (its default is
@@ -325,6 +327,7 @@ class CasadiConicBackend:
             "warm_start_effect": warm if self.warm_start else "cold start every step",
             "options": dict(self.options),
             "conic_options": self._conic_options() if self._function is not None else None,
+            "deterministic": DETERMINISTIC,
         }
 
 

@@ -24,6 +24,8 @@ import numpy as np
 from mpcbench.qp import QPShape, QPStep, Solution
 from mpcbench.solvers.base import Stopwatch, merge_options
 
+DETERMINISTIC = True  # bit-identical run to run (tests/test_determinism.py)
+
 SOLVERS: dict[str, tuple[str, dict[str, object]]] = {
     "cvxpy-osqp": (
         "OSQP",
@@ -170,5 +172,6 @@ class CvxpyBackend:
             "warm_start_effect": "cached OSQP updated and warm-started from (x, y)"
             if self._solver == "OSQP"
             else "none (interior point)",
+            "deterministic": DETERMINISTIC,
             **self.options,
         }

@@ -44,6 +44,8 @@ EXITFLAGS = {
 }
 STATUS = {flag: f"{flag} ({text})" for flag, text in EXITFLAGS.items()}
 
+DETERMINISTIC = True  # bit-identical run to run (tests/test_determinism.py)
+
 DEFAULTS: dict[str, object] = {
     "primal_tol": 1e-9,
     "dual_tol": 1e-12,
@@ -138,5 +140,6 @@ class DAQPBackend:
             if self.warm_start
             else "sense reset to zeros before each solve",
             "infinity": INFINITY,
+            "deterministic": DETERMINISTIC,
             **self.options,
         }

@@ -18,6 +18,8 @@ import scipy.linalg
 from mpcbench.qp import QPShape, QPStep, Solution
 from mpcbench.solvers.base import Stopwatch, merge_options
 
+DETERMINISTIC = True  # bit-identical run to run (tests/test_determinism.py)
+
 DEFAULTS: dict[str, object] = {"max_sweeps": 200_000, "tol": 1e-22}
 BOOK = {"max_sweeps": 38, "tol": 1e-7}
 """Wang (2009)'s QPhild: at most 38 sweeps, stop when |d lambda|^2 < 10e-8."""
@@ -114,4 +116,5 @@ class HildrethBackend:
             "tol": self.tol,
             "warm_start": self.warm_start,
             "compiled": f"numba {numba.__version__}",
+            "deterministic": DETERMINISTIC,
         }

@@ -31,6 +31,8 @@ from mpcbench.errors import Interrupted
 from mpcbench.qp import QPShape, QPStep, Solution
 from mpcbench.solvers.base import Stopwatch, merge_options
 
+DETERMINISTIC = True  # bit-identical run to run (tests/test_determinism.py)
+
 DEFAULTS: dict[str, object] = {
     "eps_abs": 1e-10,
     "eps_rel": 1e-10,
@@ -119,5 +121,6 @@ class OSQPBackend:
             if self.warm_start
             else "warm_starting=0 (cold)",
             "infinity": self._infinity,
+            "deterministic": DETERMINISTIC,
             **self.options,
         }

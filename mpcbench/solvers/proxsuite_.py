@@ -16,17 +16,19 @@ proxsuite 0.8.0 segfaults on WARM_START_WITH_PREVIOUS_RESULT when update() runs 
 any solve().
 
 Not deterministic run to run (DETERMINISTIC, SPREAD): proxsuite imports the build its
-CPU allows (proxsuite_pywrap_avx512 here, else _avx2, else the generic one), and the
-vectorised builds' answers depend on whether heap blocks proxsuite allocates inside its
-dense solver are 32-byte aligned; glibc's malloc only promises 16, so that changes from
-one process (or one run) to the next. The same captured sequence of 747 steps, replayed
-with every malloc placed at a fixed offset from a 64-byte boundary, is bit-identical
-every time at each offset, and gives one answer at offsets 0 and 32, another at 16 and
-48; the alignment of the arrays passed in does not matter. No setting removes it: cold
-starts and check_duality_gap off vary the same way; the PrimalLDLT backend does not,
-but takes 18 times the iterations. The generic build is bit-identical (any offset) but
-about 25 % slower per solve on the 747's soft problem (median 82 against 66 us), so
-the AVX-512 build is kept and the runs are declared non-deterministic.
+CPU allows (proxsuite_pywrap_avx512 here, else _avx2, else the generic one), and both
+vectorised builds' answers depend on whether heap blocks proxsuite allocates itself are
+32-byte aligned; glibc's malloc only promises 16, so that changes from one process (or
+one run) to the next. Measured on a captured sequence of 747 steps replayed in one
+process: with every malloc placed at a fixed offset from a 64-byte boundary it is
+bit-identical every time at each offset, one answer at offsets 0 and 32, another at 16
+and 48, whatever the alignment of the arrays passed in; with the heap as it comes, the
+answers vary (so do whole runs, also with OMP_NUM_THREADS=1, and not with address-space
+randomisation off and a fixed PYTHONHASHSEED). No setting removes it: cold starts and
+check_duality_gap off vary the same way; the PrimalLDLT backend does not, but takes 18
+times the iterations. The generic build is bit-identical (offsets 0 and 16, 30 replays
+in 3 processes) but about 25 % slower per solve on the 747's soft problem (median 82
+against 66 us), so the AVX-512 build is kept and the runs are declared non-deterministic.
 """
 
 from __future__ import annotations
@@ -42,8 +44,8 @@ INFINITY = float(np.sqrt(np.finfo(float).max))
 
 DETERMINISTIC = False
 SPREAD = (
-    "heap alignment changes the last bits of warm-started solves (module docstring); over "
-    "8 clean runs of each paper study, the 747's alamir and alamir-soft rows differ by up "
+    "heap alignment changes the last bits of its solves (mpcbench/solvers/proxsuite_.py); "
+    "over 8 clean runs of each paper study, the 747's alamir and alamir-soft rows differ by up "
     "to 1.2e-11 relative in IAE/ISE and overshoot, below 1e-16 absolute in violations and "
     "residuals; statuses, steps, iteration maxima and activity counts are identical"
 )

@@ -22,6 +22,8 @@ import scipy.linalg
 from mpcbench.qp import QPShape, QPStep, Solution
 from mpcbench.solvers.base import Stopwatch, merge_options
 
+DETERMINISTIC = True  # bit-identical run to run (tests/test_determinism.py)
+
 DEFAULTS: dict[str, object] = {}
 
 
@@ -113,5 +115,6 @@ class QuadprogBackend:
             "warm_start": "unsupported (every solve is cold)",
             "warm_start_requested": self.warm_start,
             "tolerances": "none exposed (exact active-set method)",
+            "deterministic": DETERMINISTIC,
             **self.options,
         }
