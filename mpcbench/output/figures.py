@@ -77,8 +77,18 @@ EXTRA_PALETTE = ("#e6ab02", "#000080", "#00a087")
 """Hues beyond tab10's that are none of its own lighter shades (light blue next to blue
 reads as the same line)."""
 CYCLE_STYLES = ("-", "--", ":", "-.")
-ECDF_PALETTE = (*PALETTE, *EXTRA_PALETTE, "#000000", "#d62728", "#7f7f7f", "#ff1493", "#8b4513")
-"""16 distinct colours, one per backend of a timing ECDF (no bounds are drawn there)."""
+ECDF_PALETTE = (
+    *PALETTE[:2],
+    "#d62728",  # red: an ECDF draws no bounds
+    *PALETTE[2:],
+    "#000000",
+    *EXTRA_PALETTE,
+    "#800000",
+    "#ff00ff",
+    "#7f7f7f",
+)
+"""16 colours, one per backend of a timing ECDF, the most distinct first (they go to the
+backends that share the most panels)."""
 REFERENCE_COLOUR = "black"
 BOUND_COLOUR = "#d62728"
 SHADE_ALPHA = 0.12
@@ -466,7 +476,7 @@ def timing_ecdf(series: list[tuple[str, str, np.ndarray]], path: Path, title: st
     to compare with. Values in µs, pooled over every step of every scenario."""
     kept = [(c, b, _positive(values)) for c, b, values in series]
     controllers = _by_fastest(kept)
-    colours = backend_colours(sorted({b for _, b, _ in kept}))
+    colours = backend_colours(_by_crowding(kept))
     fastest = min(kept, key=lambda item: _median(item[2]), default=None)
     fig, axes = plt.subplots(
         -(-max(len(controllers), 1) // ECDF_COLUMNS),
@@ -507,6 +517,16 @@ def backend_colours(backends: list[str]) -> dict[str, tuple[str, str]]:
         name: (ECDF_PALETTE[i % len(ECDF_PALETTE)], CYCLE_STYLES[i // len(ECDF_PALETTE) % 4])
         for i, name in enumerate(backends)
     }
+
+
+def _by_crowding(kept: list[tuple[str, str, np.ndarray]]) -> list[str]:
+    """Backends, those in the most panels first: the panels where many lines share the
+    axes get the first, most distinct colours (a backend alone in its panels, as the
+    closed form, cannot be confused there)."""
+    panels: dict[str, int] = {}
+    for _, backend, _ in kept:
+        panels[backend] = panels.get(backend, 0) + 1
+    return sorted(panels, key=lambda b: (-panels[b], b))
 
 
 def _median(values: np.ndarray) -> float:
