@@ -272,8 +272,17 @@ def _export_qp(args: argparse.Namespace) -> int:
         names, skipped = qp_export.export([r for r, _ in pairs], [k for _, k in pairs], args.to)
     finally:
         store.close()
+    without_qp = [why for why in skipped if qp_export.NO_QP_BACKEND in why]
     for why in skipped:
-        LOG.warning("not exported: %s", why)
+        if why not in without_qp:
+            LOG.warning("warning: not exported: %s", why)
+    if without_qp:
+        LOG.info(
+            "%d runs of laws that hand no QP to an mpcbench backend are not exported "
+            "(listed in %s)",
+            len(without_qp),
+            args.to / "index.json",
+        )
     print(f"{folder} -> {args.to}: {len(names)} QP sequences ({len(skipped)} runs skipped)")
     return EXIT_OK
 

@@ -61,6 +61,8 @@ REPLAY_TOL = 1e-9
 """Largest |u_replay - u_stored| (relative to 1 + |u|) for the replay to be the run."""
 TEMPLATES = Path(__file__).resolve().parent / "qp_export_files"
 """The test-set class and the replay runner, copied into OUT as they are."""
+NO_QP_BACKEND = "hands no QP to an mpcbench backend"
+"""Why a law's runs are not exported (they have no sequence to export)."""
 PARQUET_KEYS = ("P", "q", "G", "h", "A", "b", "lb", "ub", "name")
 """qpbenchmark.ProblemList.KEYS: the columns ParquetTestSet reads."""
 
@@ -129,7 +131,7 @@ def export_run(result: RunResult, key: str) -> tuple[ExportedRun | None, str]:
     controller = item.controller.build(item.plant)
     backend = getattr(controller, "backend", None)
     if backend is None:
-        return None, f"type {item.controller.type!r} hands no QP to an mpcbench backend"
+        return None, f"type {item.controller.type!r} {NO_QP_BACKEND}"
     recorder = Recorder(backend)
     controller.backend = recorder
     replay = simulate(

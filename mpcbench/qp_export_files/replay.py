@@ -15,10 +15,12 @@ and its `solve median µs` within timing noise. Needs mpcbench installed.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from mpcbench import solvers
 from mpcbench.errors import MpcBenchError
@@ -36,9 +38,14 @@ def replay(run: dict, arrays: dict[str, np.ndarray], name: str) -> dict[str, obj
     ]
     backend = solvers.make_backend(name, warm_start=run["warm_start"])
     backend.setup(shape, steps[0])
+    with threadpool_limits(limits=1):  # as the closed loop times: BLAS on one thread,
+        gc.disable()  # no garbage collection inside the solves
+        try:
+            answers = [backend.solve(step) for step in steps]
+        finally:
+            gc.enable()
     times, failed, gap = [], 0, 0.0
-    for k, step in enumerate(steps):
-        solution = backend.solve(step)
+    for k, (step, solution) in enumerate(zip(steps, answers, strict=True)):
         times.append(solution.solve_s * 1e6)
         if not check_solution(shape, step, solution).ok:
             failed += 1
