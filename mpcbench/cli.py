@@ -5,9 +5,9 @@ This module imports the runner, CasADi and the solvers; `run-study --help` and
 `--version` are answered before it is imported (mpcbench.usage, mpcbench.__main__).
 
 Exit codes (docs/cli.md): 0 every run produced its result (whatever the law did: ok,
-violated, law-failed, diverged); 1 some runs raised (status error), results written, or
-a write failed (a full disk), finished runs kept in the run store; 2 bad input, nothing
-run; 130 interrupted (Ctrl-C), finished runs kept in the run store.
+violated, solver-failed, law-failed, diverged); 1 some runs raised (status error),
+results written, or a write failed (a full disk), finished runs kept in the run store;
+2 bad input, nothing run; 130 interrupted (Ctrl-C), finished runs kept in the run store.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from mpcbench import qp_export, solvers
 from mpcbench.controllers.types import DEFAULT_READING, TYPES
 from mpcbench.errors import InputError, OutputError, UnreadableStoreFile
 from mpcbench.executors import EXECUTORS, Executor
+from mpcbench.formatting import counted
 from mpcbench.formulations.relaxed import READINGS
 from mpcbench.kinds import KINDS
 from mpcbench.plants import BUNDLED
@@ -269,7 +270,8 @@ def _export_qp(args: argparse.Namespace) -> int:
         results = _stored_results(store, keys, folder)
         selected = _selected_results(results, args.only, folder)
         pairs = [(r, k) for r, k in zip(results, keys, strict=True) if r in selected]
-        names, skipped = qp_export.export([r for r, _ in pairs], [k for _, k in pairs], args.to)
+        runs, run_keys = [r for r, _ in pairs], [k for _, k in pairs]
+        names, skipped = qp_export.export(runs, run_keys, args.to, folder)
     finally:
         store.close()
     without_qp = [why for why in skipped if qp_export.NO_QP_BACKEND in why]
@@ -283,11 +285,16 @@ def _export_qp(args: argparse.Namespace) -> int:
             len(without_qp),
             args.to / "index.json",
         )
-    print(f"{folder} -> {args.to}: {len(names)} QP sequences ({len(skipped)} runs skipped)")
+    print(
+        f"{folder} -> {args.to}: {counted(len(names), 'QP sequence')} written, "
+        f"{counted(len(skipped), 'run')} skipped"
+    )
     return EXIT_OK
 
 
 def _open_store(folder: Path) -> RunStore:
+    if not folder.is_dir():
+        raise InputError(f"{folder}: no such results folder")
     if not (folder / "runs").is_dir():
         inside = sorted(p.parent.name for p in folder.glob("*/runs"))
         hint = f" (did you mean one of its study folders: {', '.join(inside)}?)" if inside else ""

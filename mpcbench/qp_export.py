@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from mpcbench.controllers.types import solver_options
 from mpcbench.errors import InputError
 from mpcbench.formatting import strict_json
 from mpcbench.output.atomic import write_atomically
@@ -61,6 +62,8 @@ REPLAY_TOL = 1e-9
 """Largest |u_replay - u_stored| (relative to 1 + |u|) for the replay to be the run."""
 TEMPLATES = Path(__file__).resolve().parent / "qp_export_files"
 """The test-set class and the replay runner, copied into OUT as they are."""
+FORMAT = "mpcbench closed-loop QP sequences, one parquet and one npz per run"
+"""index.json's `format`: what marks a folder as an export (that --to may replace)."""
 NO_QP_BACKEND = "hands no QP to an mpcbench backend"
 """Why a law's runs are not exported (they have no sequence to export)."""
 PARQUET_KEYS = ("P", "q", "G", "h", "A", "b", "lb", "ub", "name")
@@ -103,9 +106,12 @@ class ExportedRun:
     arrays: dict[str, np.ndarray]
 
 
-def export(results: list[RunResult], keys: list[str], out: Path) -> tuple[list[str], list[str]]:
-    """Write OUT from the stored runs (with their keys); returns the names exported and
-    the runs skipped, each with why."""
+def export(
+    results: list[RunResult], keys: list[str], out: Path, folder: Path
+) -> tuple[list[str], list[str]]:
+    """Write OUT from the stored runs of results `folder` (with their keys); returns the
+    names exported and the runs skipped, each with why."""
+    check_out(out, folder)
     if importlib.util.find_spec("pyarrow") is None:
         raise InputError('export-qp writes parquet files: pip install "mpcbench[export]"')
     exported, skipped = [], []
@@ -121,6 +127,32 @@ def export(results: list[RunResult], keys: list[str], out: Path) -> tuple[list[s
         raise InputError(f"export-qp: no run can be exported: {first}{more}")
     write_atomically(out, lambda staging: _write(staging, exported, skipped), keep=())
     return [run.name for run in exported], skipped
+
+
+def check_out(out: Path, folder: Path) -> None:
+    """OUT replaces only an earlier export: never the results folder, a folder holding
+    it or inside it, a file, or a folder of something else."""
+    out_abs, folder_abs = out.resolve(), folder.resolve()
+    if out_abs == folder_abs or folder_abs in out_abs.parents or out_abs in folder_abs.parents:
+        raise InputError(
+            f"export-qp --to {out}: is, holds or lies inside the results folder {folder}; "
+            "expected a folder of its own"
+        )
+    if out.exists() and not out.is_dir():
+        raise InputError(f"export-qp --to {out}: is a file; expected a folder")
+    if out.is_dir() and any(out.iterdir()) and not _is_export(out):
+        raise InputError(
+            f"export-qp --to {out}: holds files that are not an earlier export (no "
+            "index.json of export-qp); expected a new or empty folder"
+        )
+
+
+def _is_export(out: Path) -> bool:
+    try:
+        index = json.loads((out / "index.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(index, dict) and index.get("format") == FORMAT
 
 
 def export_run(result: RunResult, key: str) -> tuple[ExportedRun | None, str]:
@@ -159,12 +191,15 @@ def export_run(result: RunResult, key: str) -> tuple[ExportedRun | None, str]:
         "formulation": item.controller.type,
         "backend": recorder.name,
         "backend_settings": recorder.settings(),
-        "warm_start": bool(recorder.settings().get("warm_start", True)),
+        "backend_options": solver_options(item.controller, recorder.name),
+        "warm_start": bool(backend.warm_start),
         "steps": len(recorder.steps),
         "n": recorder.shape.n,
         "m": recorder.shape.m,
         "replay_input_gap": gap,
-        "failed_steps": int(np.sum(~arrays["passed"])),
+        "failed_steps": int(np.sum(arrays["step_status"] == "failed")),
+        "inaccurate_steps": int(np.sum(arrays["step_status"] == "inaccurate")),
+        "answers_failing_checks": int(np.sum(~arrays["passed"])),
     }
     problems = pd.DataFrame(
         [
@@ -243,7 +278,8 @@ def _write(staging: Path, runs: list[ExportedRun], skipped: list[str]) -> None:
         run.problems.to_parquet(staging / "problems" / f"{run.name}.parquet", index=False)
         np.savez(staging / "problems" / f"{run.name}.npz", **run.arrays)
     index = {
-        "format": "mpcbench closed-loop QP sequences, one parquet and one npz per run",
+        "format": FORMAT,
+        "tolerances_are": "relative, scaled as qp.check_solution scales them (docs/results.md)",
         "tolerances": {
             "primal": PRIMAL_TOL,
             "dual": DUAL_TOL,

@@ -19,7 +19,8 @@ PAPER_STUDIES = ("paper_tape.toml", "paper_jet.toml")
 """What runs with no study file (from mpcbench.cli.STUDIES_DIR)."""
 EXIT_OK, EXIT_FAILED_RUNS, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 EXIT_CODES = (
-    "exit codes: 0 every run gave its result (ok, violated, law-failed or diverged); "
+    "exit codes: 0 every run gave its result (ok, violated, solver-failed, law-failed or "
+    "diverged); "
     "1 some runs raised (status error; results written), or a write failed (a full disk; "
     "finished runs kept); 2 bad input (nothing run); "
     "130 interrupted (finished runs kept; run the same command again to resume)"

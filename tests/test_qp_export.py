@@ -45,6 +45,20 @@ q = [10.0, 100.0]
 r = [1.0, 1.0]
 solvers = ["daqp"]
 
+# Hildreth cut at 38 sweeps, its answers applied as they are (Wang's book code): some
+# steps are inaccurate, and the replay must reproduce them with the run's options.
+[[controllers]]
+type = "wang"
+name = "wang-book"
+N = 8
+Nc = 8
+q = [10.0, 100.0]
+r = [1.0, 1.0]
+solvers = ["hildreth"]
+warm_start = false
+on_inaccurate = "apply"
+solver_options.hildreth = { max_sweeps = 38, tol = 1e-7 }
+
 [[controllers]]
 type = "relaxed"
 name = "relaxed"
@@ -135,6 +149,7 @@ def test_every_qp_run_is_exported_and_the_others_are_named(exported: tuple[Path,
         "tape_transport__tension_floor__alamir__quadprog",
         "tape_transport__tension_floor__alamir__daqp",
         "tape_transport__tension_floor__wang__daqp",
+        "tape_transport__tension_floor__wang-book__hildreth",
     ]
     assert index["skipped"] == [
         "tape_transport__tension_floor__relaxed__closed-form: type 'relaxed' hands no QP "
@@ -153,8 +168,10 @@ def test_round_trip_quadprog_gives_the_recorded_first_move(
     exported: tuple[Path, Path], study: str
 ) -> None:
     """Each step's problem, reloaded and solved by quadprog (qpsolvers), gives the first
-    move the loop's backend found, within 1e-8; where the loop applied its answer (step
-    status ok) that move is the input applied (alamir: u(k) = z[:nu])."""
+    move the loop's backend found, within 1e-8, wherever that answer passed its checks
+    (wang-book's truncated Hildreth answers do not, and are no reference); where the
+    loop applied its answer (step status ok) that move is the input applied (alamir:
+    u(k) = z[:nu])."""
     root, _ = exported
     out = root / f"qp_{study}"
     binding = 0
@@ -164,7 +181,8 @@ def test_round_trip_quadprog_gives_the_recorded_first_move(
         for k, problem in enumerate(_problems(out / "problems" / f"{run['name']}.parquet")):
             x = qpsolvers.solve_qp(**problem, solver="quadprog")
             assert x is not None, (run["name"], k)
-            assert np.abs(x[:nu] - recorded["x"][k, :nu]).max() <= 1e-8, (run["name"], k)
+            if recorded["passed"][k]:
+                assert np.abs(x[:nu] - recorded["x"][k, :nu]).max() <= 1e-8, (run["name"], k)
             G, h = problem["G"], problem["h"]
             binding += bool(np.any(np.abs(G @ x - h) <= 1e-9 * (1 + np.abs(h))))
             if run["formulation"] == "alamir" and recorded["step_status"][k] == "ok":
@@ -184,7 +202,7 @@ def test_qpbenchmark_runs_on_the_export(exported: tuple[Path, Path]) -> None:
     assert done.returncode == 0, done.stderr[-2000:]
     results = pd.read_csv(out / "results" / "mpcbench_closed_loop.csv")
     ours = results[results["settings"] == "mpcbench"]  # check_solution's tolerances
-    assert len(ours) == 3 * 40 and ours["found"].all()
+    assert len(ours) == 4 * 40 and ours["found"].all()
     assert (ours["primal_residual"] <= 1e-6).all()
     assert (out / "results" / "mpcbench_closed_loop.md").is_file()  # qpbenchmark's report
 
@@ -198,11 +216,20 @@ def test_the_replay_reproduces_each_runs_answers(exported: tuple[Path, Path]) ->
         timeout=300,
     )
     assert done.returncode == 0, done.stderr[-2000:]
-    own = [line for line in done.stdout.splitlines() if "(the run's own)" in line]
-    assert len(own) == 3  # every run's own backend, warm started as in the loop
-    for line in own:
-        failed, gap = line.split()[-5], float(line.split()[-4])
-        assert failed == "0/40" and gap == 0.0, line
+    again = subprocess.run(
+        [sys.executable, str(out / "replay.py"), "--solver", "hildreth", "--run", "wang-book"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    lines = done.stdout.splitlines() + again.stdout.splitlines()
+    own = {line.split()[0]: line for line in lines if "(the run's own)" in line}
+    assert len(own) == 4  # every run's own backend, warm started and set as in the loop
+    for run in _index(out)["runs"]:
+        recorded = np.load(out / "problems" / f"{run['name']}.npz")
+        failed, gap = own[run["name"]].split()[-5], float(own[run["name"]].split()[-4])
+        assert failed == f"{int((~recorded['passed']).sum())}/40" and gap == 0.0
+    assert run["inaccurate_steps"] > 0  # wang-book: the failures are reproduced too
 
 
 def test_a_tampered_run_is_not_exported(
@@ -223,9 +250,39 @@ def test_a_tampered_run_is_not_exported(
     assert "the replay applied other inputs than the stored run (gap 1e-06)" in err
 
 
+@pytest.mark.parametrize(
+    "where", ["the results folder", "its run store", "above it", "a file", "other files"]
+)
+def test_out_never_replaces_anything_but_an_earlier_export(
+    exported: tuple[Path, Path], tmp_path: Path, where: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root, out = exported
+    folder = root / "export_tape"
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "mine.txt").write_text("keep me")
+    (tmp_path / "file.txt").write_text("keep me")
+    target = {
+        "the results folder": folder,
+        "its run store": folder / "runs",
+        "above it": root,
+        "a file": tmp_path / "file.txt",
+        "other files": other,
+    }[where]
+    before = sorted(p.name for p in target.iterdir()) if target.is_dir() else None
+    assert main(["export-qp", str(folder), "--to", str(target)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "export-qp --to" in err
+    if before is not None:
+        assert sorted(p.name for p in target.iterdir()) == before
+    assert (folder / "runs").is_dir() and (folder / "summary.md").is_file()
+    # An earlier export is replaced whole.
+    assert main(["export-qp", str(folder), "--to", str(out), "-q"]) == 0
+
+
 def test_a_folder_without_qp_runs_is_one_line_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     assert main(["export-qp", str(tmp_path / "nothing"), "--to", str(tmp_path / "qp")]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "no run store" in err
+    assert len(err.splitlines()) == 1 and "no such results folder" in err

@@ -220,6 +220,10 @@ def test_report_refuses_a_folder_without_a_run_store(
 ) -> None:
     assert main(["report", str(tmp_path / "nothing")]) == 2
     err = capsys.readouterr().err
+    assert "no such results folder" in err and len(err.strip().splitlines()) == 1
+    (tmp_path / "empty").mkdir()
+    assert main(["report", str(tmp_path / "empty")]) == 2
+    err = capsys.readouterr().err
     assert "no run store" in err and len(err.strip().splitlines()) == 1
     # The results directory itself, not the study's folder: the error points to it.
     assert main(["report", str(results.parent)]) == 2
@@ -254,7 +258,7 @@ def test_a_saved_results_folder_renders(tmp_path: Path) -> None:
         "tape_transport__timing_ecdf.png",
     }
     # One scenario: a one-level profile says nothing the mean table does not.
-    assert "Dolan-More performance profile: not drawn (1 scenario, fewer than 5" in summary
+    assert "Dolan-Moré performance profile: not drawn (1 scenario, fewer than 5" in summary
     assert (copy / "manifest.json").is_file() and (copy / "metrics.csv").is_file()
 
 

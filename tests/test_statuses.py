@@ -25,7 +25,8 @@ from mpcbench.formatting import status_cell
 from mpcbench.formulations.relaxed import READINGS
 from mpcbench.metrics import run_metrics
 from mpcbench.model import Plant
-from mpcbench.output.figure_set import profile_times
+from mpcbench.output.figure_set import comparable_lines, profile_times
+from mpcbench.output.figures import fastest_line
 from mpcbench.output.report import write_results
 from mpcbench.output.tables import shifted_geometric_means
 from mpcbench.plants import get_plant
@@ -288,3 +289,20 @@ def test_the_profile_counts_only_ok_runs_as_solved() -> None:
     ]
     times = profile_times(runs)["law / x"]
     assert times["a"] == 5.0 and times[["b", "c"]].isna().all()
+
+
+
+def test_a_failure_path_is_never_the_ecdf_s_fastest_line() -> None:
+    """The ECDF draws the study's fastest line in every panel to compare with; a run
+    whose solver failed (or that stopped) times its failure path, so it never is."""
+    law = SimpleNamespace(name="alamir")
+    runs = [
+        RunResult("a", law, {"solver": "daqp", "status": "solver-failed"}, None, {}),
+        RunResult("b", law, {"solver": "daqp", "status": "ok"}, None, {}),
+        RunResult("a", law, {"solver": "quadprog", "status": "violated"}, None, {}),
+        RunResult("a", law, {"solver": "osqp", "status": "ok", "complete": False}, None, {}),
+    ]
+    assert comparable_lines(runs) == {("alamir", "quadprog")}
+    series = [("alamir", "daqp", np.array([1.0])), ("alamir", "quadprog", np.array([9.0]))]
+    assert fastest_line(series, comparable_lines(runs))[1] == "quadprog"
+    assert fastest_line(series, None)[1] == "daqp"

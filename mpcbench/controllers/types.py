@@ -229,7 +229,7 @@ def _formulation_settings(spec: ControllerSpec, plant: Plant) -> AlamirSettings 
     return AlamirSettings.checked(plant, N, q, r, **{k: s[k] for k in SOFT_FIELDS if k in s})
 
 
-def _solver_options(spec: ControllerSpec, solver: str) -> dict[str, object]:
+def solver_options(spec: ControllerSpec, solver: str) -> dict[str, object]:
     """The spec's options for `solver` from its table of tables by solver name."""
     options = setting(spec, "solver_options")
     if not isinstance(options, dict):
@@ -244,7 +244,7 @@ def _backend(spec: ControllerSpec) -> solvers.Backend:
     warm_start = setting(spec, "warm_start")
     if not isinstance(warm_start, bool):
         raise InputError(f"controller.warm_start: expected true or false, got {warm_start!r}")
-    return solvers.make_backend(spec.solver, warm_start, _solver_options(spec, spec.solver))
+    return solvers.make_backend(spec.solver, warm_start, solver_options(spec, spec.solver))
 
 
 def _check_constrained(spec: ControllerSpec, plant: Plant) -> None:
@@ -280,7 +280,7 @@ def _check_cvxpy_mpc(spec: ControllerSpec, plant: Plant) -> None:
     _formulation_settings(spec, plant)
     check_policies(setting(spec, "fallback"), setting(spec, "on_inaccurate"))
     solver = check_solver(spec.solver)
-    solver_settings(solver, _solver_options(spec, solver))
+    solver_settings(solver, solver_options(spec, solver))
 
 
 def _build_cvxpy_mpc(spec: ControllerSpec, plant: Plant) -> Controller:
@@ -295,7 +295,7 @@ def _build_cvxpy_mpc(spec: ControllerSpec, plant: Plant) -> Controller:
         warm_start=flag(spec, "warm_start"),
         fallback=setting(spec, "fallback"),
         on_inaccurate=setting(spec, "on_inaccurate"),
-        options=_solver_options(spec, spec.solver),
+        options=solver_options(spec, spec.solver),
     )
 
 

@@ -4,7 +4,7 @@
   one per constrained formulation whose backends agree (mpcbench.output.agreement; a
   backend that differs is drawn on its own), and the constant-weight MPC;
 - per study, the ECDF of every per-step timed window, one line per controller and
-  backend, and, over at least PROFILE_MIN_SCENARIOS scenarios, the Dolan-More
+  backend, and, over at least PROFILE_MIN_SCENARIOS scenarios, the Dolan-Moré
   performance profile of the run medians (fewer give a staircase of a few levels that
   the shifted geometric mean table says better);
 - for a readings study, small multiples of the outputs for every reading.
@@ -32,7 +32,7 @@ from mpcbench.output.figures import (
     scenario_overlay,
     timing_ecdf,
 )
-from mpcbench.output.tables import result_order
+from mpcbench.output.tables import FAILED_STATUSES, result_order
 from mpcbench.run import RunResult
 from mpcbench.studyfile import Study
 
@@ -98,18 +98,18 @@ def draw_figures(study: Study, results: list[RunResult], folder: Path, prefix: s
             )
     if ordered:
         series = timing_series(ordered)
+        comparable = comparable_lines(ordered)
         figures.draw(
             f"{prefix}{plant}__timing_ecdf.png",
-            "ECDF of every per-step timed window, one panel per controller, all scenarios "
-            "pooled",
+            "ECDF of every per-step timed window, one panel per controller, all scenarios pooled",
             folder,
-            lambda path: timing_ecdf(series, path, f"{plant}: timed window per step"),
+            lambda path: timing_ecdf(series, path, f"{plant}: timed window per step", comparable),
         )
         times = profile_times(ordered)
         if len(times) >= PROFILE_MIN_SCENARIOS:
             figures.draw(
                 f"{prefix}{plant}__performance_profile.png",
-                "Dolan-More performance profile of the run medians over the scenarios "
+                "Dolan-Moré performance profile of the run medians over the scenarios "
                 "(solved: status `ok`)",
                 folder,
                 lambda path: performance_profile(times, path, f"{plant}: performance profile"),
@@ -117,12 +117,24 @@ def draw_figures(study: Study, results: list[RunResult], folder: Path, prefix: s
         else:
             figures.skipped.append(
                 (
-                    "Dolan-More performance profile",
+                    "Dolan-Moré performance profile",
                     f"{len(times)} scenario{'s' if len(times) != 1 else ''}, fewer than "
                     f"{PROFILE_MIN_SCENARIOS}; the shifted geometric mean table ranks them",
                 )
             )
     return figures
+
+
+def comparable_lines(runs: list[RunResult]) -> set[tuple[str, str]]:
+    """(controller, backend) whose every run timed its law: complete, and no failed law
+    or solver step (such a window is partly the failure path's)."""
+    pairs = [((r.controller.name, str(r.row.get("solver"))), _timed(r)) for r in runs]
+    return {p for p, _ in pairs} - {p for p, timed in pairs if not timed}
+
+
+def _timed(run: RunResult) -> bool:
+    row = run.row
+    return row.get("status") not in FAILED_STATUSES and bool(row.get("complete", True))
 
 
 def overlay_lines(runs: list[RunResult]) -> list[Line]:

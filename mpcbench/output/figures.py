@@ -1,5 +1,5 @@
 """Figures: per-scenario overlays of every controller family, readings small multiples,
-timing ECDFs and Dolan-More performance profiles.
+timing ECDFs and Dolan-Moré performance profiles.
 
 Every figure is saved at DPI with a size fixed by the constants below (so a test can
 predict its pixels) and is closed whatever happens. Values that leave a sensible range
@@ -469,15 +469,21 @@ def ecdf_size_in(panels: int) -> tuple[float, float]:
     return WIDTH_IN, TITLE_IN + -(-max(panels, 1) // ECDF_COLUMNS) * ECDF_ROW_IN
 
 
-def timing_ecdf(series: list[tuple[str, str, np.ndarray]], path: Path, title: str = "") -> None:
+def timing_ecdf(
+    series: list[tuple[str, str, np.ndarray]],
+    path: Path,
+    title: str = "",
+    comparable: set[tuple[str, str]] | None = None,
+) -> None:
     """Share of steps whose timed window is at most x microseconds: one panel per
     controller (fastest median first), one line per backend in a colour that is the
-    backend's in every panel, and the fastest line of all in grey in every other panel
-    to compare with. Values in µs, pooled over every step of every scenario."""
+    backend's in every panel, and the fastest `comparable` line (default: every line;
+    a run whose law or solver failed times its failure path) in grey in every other
+    panel to compare with. Values in µs, pooled over every step of every scenario."""
     kept = [(c, b, _positive(values)) for c, b, values in series]
     controllers = _by_fastest(kept)
     colours = backend_colours(_by_crowding(kept))
-    fastest = min(kept, key=lambda item: _median(item[2]), default=None)
+    fastest = fastest_line(kept, comparable)
     fig, axes = plt.subplots(
         -(-max(len(controllers), 1) // ECDF_COLUMNS),
         ECDF_COLUMNS,
@@ -509,6 +515,14 @@ def timing_ecdf(series: list[tuple[str, str, np.ndarray]], path: Path, title: st
         fig.savefig(path, dpi=DPI)
     finally:
         plt.close(fig)
+
+
+def fastest_line(
+    series: list[tuple[str, str, np.ndarray]], comparable: set[tuple[str, str]] | None
+) -> tuple[str, str, np.ndarray] | None:
+    """The line of smallest median among the `comparable` ones (None: all)."""
+    candidates = [s for s in series if comparable is None or (s[0], s[1]) in comparable]
+    return min(candidates, key=lambda item: _median(item[2]), default=None)
 
 
 def backend_colours(backends: list[str]) -> dict[str, tuple[str, str]]:
@@ -582,7 +596,7 @@ def performance_ratios(times: pd.DataFrame) -> pd.DataFrame:
 
 
 def performance_profile(times: pd.DataFrame, path: Path, title: str = "") -> None:
-    """Dolan-More profile: rho_s(tau), the share of problems solver s solves within tau
+    """Dolan-Moré profile: rho_s(tau), the share of problems solver s solves within tau
     times the fastest time, against tau on a log2 axis from 1."""
     fig, ax = plt.subplots(figsize=PROFILE_SIZE_IN, dpi=DPI, layout="constrained")
     try:

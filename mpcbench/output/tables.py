@@ -178,7 +178,12 @@ TRACKING_NOTE = (
     "the unconstrained plan of the controller's own cost would break an output/input "
     "bound over its horizon. 'active': steps where constrained MPC's answer has an active "
     "output/input constraint (from its duals). Marked *incomplete* cells come from a run "
-    "that stopped early (steps done / requested) and enter no ratio or verdict."
+    "that stopped early (steps done / requested) and enter no ratio or verdict. Statuses "
+    "(docs/statuses.md): `ok` and `violated` runs applied their law's own checked answer "
+    "at every step; `solver-failed on n steps`: n QP answers failed their checks and a "
+    "fallback (or the unchecked answer) was applied, so the run is no reference and its "
+    "time is partly the failure path's; `law-failed`, `diverged`: the law gave no finite "
+    "input, the plant left its scale."
 )
 
 

@@ -2,14 +2,17 @@
 
     python replay.py [--solver NAME ...] [--run SUBSTRING]
 
-For each run (problems/<run>.npz) and each installed mpcbench backend (or those named),
-the backend is set up once with the run's constant H and A, then solves the steps in
-order, warm started from its previous answer when the run's backend was, exactly as the
-closed loop calls it. Printed per run and backend: the median and largest solve time
-(the backend's own solve call, µs), the steps whose answer fails mpcbench's
-check_solution, and the largest difference from the run's recorded answer where both
-passed. The row of the run's own backend reproduces the closed loop's per-step answers
-and its `solve median µs` within timing noise. Needs mpcbench installed.
+For each run (problems/<run>.npz) and each installed mpcbench backend (or those named;
+HPIPM, which needs the sparse formulation's stages, is left out), the backend is set up
+once with the run's constant H and A, then solves the steps in order, warm started from
+its previous answer when the run's backend was, exactly as the closed loop calls it:
+the run's own backend with the run's solver options, the others with their defaults.
+Printed per run and backend: the median and largest solve time (the backend's own solve
+call, µs), the steps whose answer fails mpcbench's check_solution, and the largest
+difference from the run's recorded answer over every step (inf where one of the two
+has no finite answer). The row of the run's own backend reproduces the closed loop's
+per-step answers, failed ones included, and its `solve median µs` within timing noise.
+Needs mpcbench installed.
 """
 
 from __future__ import annotations
@@ -36,7 +39,8 @@ def replay(run: dict, arrays: dict[str, np.ndarray], name: str) -> dict[str, obj
         QPStep(*(arrays[key][k] for key in ("f", "lower", "upper", "lb", "ub")))
         for k in range(run["steps"])
     ]
-    backend = solvers.make_backend(name, warm_start=run["warm_start"])
+    own = run["backend_options"] if name == run["backend"] else {}
+    backend = solvers.make_backend(name, warm_start=run["warm_start"], options=own)
     backend.setup(shape, steps[0])
     with threadpool_limits(limits=1):  # as the closed loop times: BLAS on one thread,
         gc.disable()  # no garbage collection inside the solves
@@ -47,10 +51,9 @@ def replay(run: dict, arrays: dict[str, np.ndarray], name: str) -> dict[str, obj
     times, failed, gap = [], 0, 0.0
     for k, (step, solution) in enumerate(zip(steps, answers, strict=True)):
         times.append(solution.solve_s * 1e6)
-        if not check_solution(shape, step, solution).ok:
-            failed += 1
-        elif arrays["passed"][k]:
-            gap = max(gap, float(np.max(np.abs(solution.x - arrays["x"][k]), initial=0.0)))
+        failed += not check_solution(shape, step, solution).ok
+        difference = np.abs(solution.x - arrays["x"][k])
+        gap = max(gap, float(np.max(np.nan_to_num(difference, nan=np.inf), initial=0.0)))
     return {
         "median_us": float(np.median(times)),
         "max_us": float(np.max(times)),
@@ -61,19 +64,27 @@ def replay(run: dict, arrays: dict[str, np.ndarray], name: str) -> dict[str, obj
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--solver", action="append", default=[], help="backend (repeat)")
+    parser.add_argument(
+        "--solver",
+        action="append",
+        default=[],
+        choices=sorted(solvers.REGISTRY),
+        help="backend (repeat it)",
+    )
     parser.add_argument("--run", default="", help="only runs whose name contains this")
     args = parser.parse_args()
     index = json.loads((HERE / "index.json").read_text())
     names = args.solver or solvers.installed()
+    runs = [run for run in index["runs"] if args.run in run["name"]]
+    if not runs:
+        parser.error(f"--run {args.run!r}: no run of index.json has it in its name")
     print(f"{'run':60s} {'backend':15s} {'median µs':>10s} {'max µs':>10s} failed  max |dx|")
-    for run in index["runs"]:
-        if args.run not in run["name"]:
-            continue
+    for run in runs:
         arrays = dict(np.load(HERE / "problems" / f"{run['name']}.npz"))
         for name in names:
             if solvers.REGISTRY[name].needs_stages:
-                continue  # HPIPM needs the sparse formulation's stages
+                print(f"{run['name']:60s} {name:15s} skipped: needs the sparse stages")
+                continue
             try:
                 row = replay(run, arrays, name)
             except MpcBenchError as exc:
