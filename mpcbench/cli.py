@@ -203,11 +203,12 @@ def _run(
                 partial(
                     LOG.error,
                     "interrupted: %d of %d runs of %s are kept in %s; run the same command "
-                    "again to resume",
+                    "again%s to resume",
                     len(executed.results),
                     executed.total,
                     name,
                     store.folder,
+                    " without --rerun" if args.rerun else "",  # --rerun recomputes them
                 )
             )
             return EXIT_INTERRUPTED
