@@ -12,6 +12,8 @@ import pytest
 from mpcbench.cli import main
 from mpcbench.kinds import scaling
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 STUDY = """
 name = "small"
 plant = "tape_transport"

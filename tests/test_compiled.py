@@ -41,6 +41,8 @@ from mpcbench.plants import get_plant
 from mpcbench.simulate import simulate
 from mpcbench.studyfile import load_study
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 try:
     find_compiler()
 except CompilerUnavailable as exc:

@@ -119,6 +119,7 @@ def _agreement_row(case: str, scenario_name: str, kind: str, solver: str) -> Non
     assert np.max(np.abs(traj.u - reference.u)) <= AGREEMENT
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("case", "scenario_name"), EVERY_SCENARIO)
 @pytest.mark.parametrize("kind", ["alamir", "wang"])
 @pytest.mark.parametrize("solver", DENSE)
@@ -129,6 +130,7 @@ def test_backends_agree_in_closed_loop(
     _agreement_row(case, scenario_name, kind, solver)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("case", "scenario_name"), EVERY_SCENARIO)
 @pytest.mark.parametrize("solver", [s for s in ("quadprog", "proxsuite", "osqp") if s in DENSE])
 def test_soft_outputs_agree_with_hard_ones_on_every_scenario(
@@ -140,6 +142,7 @@ def test_soft_outputs_agree_with_hard_ones_on_every_scenario(
     _agreement_row(case, scenario_name, "alamir-soft", solver)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("case", "scenario_name"), EVERY_SCENARIO)
 def test_sparse_alamir_on_hpipm_agrees_on_every_scenario(case: str, scenario_name: str) -> None:
     if "hpipm" not in solvers.installed():
@@ -159,6 +162,7 @@ def test_wang_with_full_control_horizon_is_the_alamir_problem(quadprog_runs, cas
     assert active, "the scenario should make an input bound active, or the test shows little"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver", DENSE)
 def test_no_active_constraint_gives_the_unconstrained_closed_form(solver: str) -> None:
     # Source: eq. 14, u~* = -H^-1 (F1 x + F2 w~ + F3 u_p), implemented by ConstantWeightMPC.
@@ -187,6 +191,7 @@ def _infeasible_scenario(plant: Plant) -> Scenario:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "solver", [s for s in ("quadprog", "osqp", "proxsuite", "daqp") if s in DENSE]
 )
@@ -362,6 +367,7 @@ def output_bound_reference() -> dict[str, Trajectory]:
     }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["alamir", "wang"])
 @pytest.mark.parametrize("solver", DENSE)
 def test_backends_agree_with_active_output_bounds(
@@ -379,6 +385,7 @@ def test_backends_agree_with_active_output_bounds(
     assert np.max(np.abs(traj.u - reference.u)) <= AGREEMENT
 
 
+@pytest.mark.slow
 def test_study_outputs_one_row_per_backend_and_a_strict_json_manifest(tmp_path: Path) -> None:
     from mpcbench.output.report import write_results
     from mpcbench.run import run_study

@@ -49,6 +49,8 @@ from mpcbench.scenario import Scenario
 from mpcbench.simulate import Trajectory, simulate
 from mpcbench.studyfile import load_study, study_from_dict
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 CVXPYGEN_TOL = 1e-5
 """cvxpygen against plain cvxpy in u (max abs over a closed-loop run): the generated OSQP
 stops at eps 1e-8 without polishing (its answer is ADMM's own, ~3e-6 from the exact one

@@ -140,6 +140,7 @@ def _assert_same_bytes(folder: Path, reference: Path) -> None:
     assert not differ, f"{len(differ)} cells differ: {differ[:20]}"
 
 
+@pytest.mark.slow
 def test_paper_studies_give_the_same_bytes_in_fresh_processes_and_after_a_resume(
     tmp_path: Path,
 ) -> None:

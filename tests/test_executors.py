@@ -23,6 +23,8 @@ import threadpoolctl
 from mpcbench.cli import main
 from mpcbench.executors import LocalPool
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 STUDY = """
 name = "tiny"
 plant = "tape_transport"

@@ -39,6 +39,8 @@ from mpcbench.run import run_study
 from mpcbench.simulate import Trajectory
 from mpcbench.studyfile import load_study
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 FAMILY = {
     "relaxed": "relaxed",
     "relaxed-literal": "relaxed",

@@ -27,6 +27,8 @@ from mpcbench.scenario import MAX_STEPS
 from mpcbench.studyfile import MAX_NAME_LENGTH, MAX_REPEAT
 from mpcbench.usage import parse
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 PLANT = '{ name = "lag", A = [[0.9]], B = [[0.1]], C = [[1.0]], Ts = 0.1 }'
 
 

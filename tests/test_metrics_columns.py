@@ -19,6 +19,8 @@ from mpcbench.output.report import write_results
 from mpcbench.run import run_study
 from mpcbench.studyfile import study_from_dict
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 ROOT = Path(__file__).resolve().parent.parent
 STUDIES = ROOT / "studies"
 

@@ -50,6 +50,8 @@ from mpcbench.formulations.alamir import AlamirSettings
 from mpcbench.qp import Solution
 from mpcbench.studyfile import load_study
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 PLANT = make_plant(np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]))
 A2 = np.array([[0.9, 0.3], [-0.2, 0.7]])
 B2 = np.array([[1.0, 0.2], [0.1, 0.5]])

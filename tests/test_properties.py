@@ -48,6 +48,8 @@ from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
 from mpcbench.solvers import is_installed, make_backend
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 PROPERTY_SETTINGS = {
     "deadline": None,
     "derandomize": True,

@@ -24,6 +24,8 @@ from mpcbench.cli import main
 qpsolvers = pytest.importorskip("qpsolvers")
 pytest.importorskip("qpbenchmark")
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 TAPE = """
 name = "export_tape"
 plant = "tape_transport"

@@ -100,6 +100,7 @@ def jet_readings(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_results(study, run_study(study, log=False), out)
 
 
+@pytest.mark.slow
 def test_the_table_reports_each_run_as_its_metrics_say(jet_readings: Path) -> None:
     metrics = pd.read_csv(jet_readings / "metrics.csv").set_index("controller")
     summary = (jet_readings / "summary.md").read_text()
@@ -120,6 +121,7 @@ def test_the_table_reports_each_run_as_its_metrics_say(jet_readings: Path) -> No
     assert "Criteria:" in summary and "Tracking versus constrained MPC" in summary
 
 
+@pytest.mark.slow
 def test_logged_weights_lie_inside_the_reported_ranges_and_recompute(jet_readings: Path) -> None:
     metrics = pd.read_csv(jet_readings / "metrics.csv").set_index("controller")
     path = jet_readings / "trajectories" / "boeing747_lateral__fig5__bounded__closed-form.csv"
@@ -147,6 +149,7 @@ def test_logged_weights_lie_inside_the_reported_ranges_and_recompute(jet_reading
     np.testing.assert_allclose(r.full().ravel(), frame.loc[k, ["r1", "r2"]], rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_the_readings_tables_are_written_as_csv(jet_readings: Path) -> None:
     metrics = pd.read_csv(jet_readings / "metrics.csv").set_index("controller")
     audit = pd.read_csv(jet_readings / "tables" / "readings__fig5.csv").set_index("reading")
@@ -165,6 +168,7 @@ def test_the_readings_tables_are_written_as_csv(jet_readings: Path) -> None:
     assert row["iae_ratio_y1"] == pytest.approx(metrics.loc["bounded", "iae_y1"] / ref["iae_y1"])
 
 
+@pytest.mark.slow
 def test_incomplete_readings_show_no_iae_ratio(jet_readings: Path) -> None:
     metrics = pd.read_csv(jet_readings / "metrics.csv").set_index("controller")
     summary = (jet_readings / "summary.md").read_text()

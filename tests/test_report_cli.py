@@ -25,6 +25,8 @@ from mpcbench.formatting import fmt
 from mpcbench.formulations.relaxed import READINGS
 from mpcbench.output.tables import FAILURE_PENALTY, SGM_SHIFT_US, shifted_geometric_means
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 DATA = Path(__file__).resolve().parent / "data"
 
 STUDY = """

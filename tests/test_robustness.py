@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from mpcbench.cli import main
 from mpcbench.controllers.relaxed import ConstantWeightMPC
@@ -17,6 +18,8 @@ from mpcbench.plants import get_plant
 from mpcbench.run import RunOptions
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
+
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 

@@ -26,6 +26,8 @@ from mpcbench.run import environment_key, execute, study_items
 from mpcbench.store import RunStore
 from mpcbench.studyfile import load_study, study_from_dict
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 BOUNDS = "{t = 0.0, ymin = [-1.0, -0.2], ymax = [4.0, 0.4], umin = [-1.0, -0.1], umax = [2.0, 0.6]}"
 SMALL = f"""
 name = "small"

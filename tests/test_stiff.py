@@ -165,6 +165,7 @@ def _history(traj: Trajectory, scenario, k: int, C: np.ndarray):
     return y_prev, u
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", PATHS)
 @pytest.mark.parametrize(("study_name", "scenario_name"), CASES)
 def test_every_path_computes_the_exact_minimiser(
@@ -191,6 +192,7 @@ def test_every_path_computes_the_exact_minimiser(
         assert error <= U_RTOL, (k, traj.u[k], applied)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("study_name", "scenario_name"), CASES)
 def test_the_paths_agree_in_exact_arithmetic(
     study_name: str, scenario_name: str, compiled_cache: None

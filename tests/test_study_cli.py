@@ -26,6 +26,8 @@ from mpcbench.scenario import Scenario
 from mpcbench.simulate import Trajectory, simulate
 from mpcbench.studyfile import load_study, study_from_dict
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 # --- study text builders -------------------------------------------------------------
 
 PLANT_1X1 = 'plant = { name = "lag", A = [[0.9]], B = [[0.1]], C = [[1.0]], Ts = 0.1 }'

@@ -22,6 +22,8 @@ from mpcbench.plants import get_plant
 from mpcbench.scenario import Scenario
 from mpcbench.simulate import simulate
 
+pytestmark = pytest.mark.slow  # whole closed loops or studies: `-m "not slow"` skips them
+
 STUDY = """
 name = "timed"
 plant = "tape_transport"
