@@ -2,8 +2,8 @@
 
 The timed window (`compute`) is the QP data update, the backend's solve and the input
 extraction. After the clock (`finish`), every answer is checked against the QP data
-(solvers.base.check_solution), not only the solver's flag, and so are the data
-(solvers.base.check_step_data). A step whose answer fails the check, or whose data are
+(mpcbench.qp.check_solution), not only the solver's flag, and so are the data
+(mpcbench.qp.check_step_data). A step whose answer fails the check, or whose data are
 not finite, applies the documented fallback and the run goes on:
 
 - fallback "shifted-plan" (default): the move the last accepted plan scheduled for

@@ -23,7 +23,8 @@ FAST_SPREAD, and gives a stiffer step to the stiff solver (fastpaths/stiff.py), 
 the timed window; such a step is 'ill-conditioned'. In double arithmetic each path
 executes the text in IEEE double, overflow included.
 
-Adding a path is one class here and one line in PATHS.
+Adding a path is one factory here (with its class where it needs one), one line in
+PATHS and one in SOLVER_NAMES (its name in the solver column).
 """
 
 from __future__ import annotations
