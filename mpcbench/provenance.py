@@ -101,11 +101,28 @@ def _cpu_name() -> str:
     return platform.processor() or "unknown"
 
 
-def code_hash() -> str:
-    """SHA-256 of every Python source file of the package: changes with any edit,
+RENDERING = (
+    "output",
+    "qp_export_files",
+    "cli.py",
+    "usage.py",
+    "__main__.py",
+    "verdict.py",
+    "qp_export.py",
+)
+"""Package sources no run's result depends on: they read stored runs and render or
+export them, or parse the command line. Editing them recomputes no stored run."""
+
+
+def code_hash(root: Path | None = None) -> str:
+    """SHA-256 of every Python source file of the package (at `root`) that a run's result
+    depends on, every file but RENDERING: changes with any edit of the numerics,
     committed or not, and needs no git checkout."""
-    root = Path(__file__).resolve().parent
+    root = root or Path(__file__).resolve().parent
     digest = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
-        digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+        relative = path.relative_to(root)
+        if relative.parts[0] in RENDERING:
+            continue
+        digest.update(str(relative).encode() + b"\0" + path.read_bytes())
     return digest.hexdigest()

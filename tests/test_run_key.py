@@ -12,6 +12,7 @@ run keeps its own.
 from __future__ import annotations
 
 import copy
+import shutil
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -20,7 +21,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+import mpcbench
 from mpcbench.controllers.types import TYPES
+from mpcbench.provenance import code_hash
 from mpcbench.run import RunItem, environment_key, execute, study_items
 from mpcbench.store import RunStore
 from mpcbench.studyfile import load_study, study_from_dict
@@ -362,3 +365,36 @@ def test_an_edited_bound_recomputes_its_runs_and_reuses_the_others(tmp_path: Pat
     assert not step.from_store and step.trajectory is not None
     assert step.trajectory.ymax[0, 0] == 1.3
     store.close()
+
+
+@pytest.mark.parametrize(
+    ("edited", "recomputes"),
+    [
+        ("simulate.py", True),
+        ("solvers/daqp_.py", True),
+        ("formulations/alamir.py", True),
+        ("controllers/types.py", True),
+        ("run.py", True),
+        ("output/tables.py", False),
+        ("output/figures.py", False),
+        ("cli.py", False),
+        ("usage.py", False),
+        ("verdict.py", False),
+        ("qp_export.py", False),
+        ("qp_export_files/replay.py", False),
+    ],
+)
+def test_the_code_hash_counts_the_numerics_not_the_rendering(
+    edited: str, recomputes: bool, tmp_path: Path
+) -> None:
+    """A comment added to one source file of a copy of the package: the numerics change
+    the hash that goes into every run key, the tables, figures, command line, verdict
+    and export do not (they read stored runs)."""
+    package = tmp_path / "mpcbench"
+    shutil.copytree(
+        Path(mpcbench.__file__).parent, package, ignore=shutil.ignore_patterns("__pycache__")
+    )
+    before = code_hash(package)
+    with (package / edited).open("a") as file:
+        file.write("\n# edited\n")
+    assert (code_hash(package) != before) is recomputes
