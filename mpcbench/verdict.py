@@ -101,6 +101,7 @@ def _judge(
         sentences.append("No constrained MPC run completed without a failed step.")
     else:
         sentences.append("No constrained MPC ran, so nothing is compared with it.")
+    sentences += _left_out(rows, constrained)
     if len(reference):
         shares = ", ".join(
             f"`{r['scenario']}` {fmt(100 * r['active_y_steps'] / r['steps'], 2)} %"
@@ -158,6 +159,23 @@ def _arithmetic_sentences(
 
 def _outcome(text: str) -> str:
     return next(o for o in OUTCOMES if text.startswith(o))
+
+
+def _left_out(rows: pd.DataFrame, valid: pd.DataFrame) -> list[str]:
+    """The constrained runs that are neither a reference nor timed, per backend."""
+    constrained = rows[rows["controller_type"].isin(CONSTRAINED_TYPES)]
+    left = constrained.drop(index=valid.index)
+    if left.empty:
+        return []
+    runs = constrained.groupby(["controller", "solver"], sort=True).size()
+    named = ", ".join(
+        f"`{c}` on `{b}` ({n} of {runs[(c, b)]} scenarios)"
+        for (c, b), n in left.groupby(["controller", "solver"], sort=True).size().items()
+    )
+    return [
+        "Left out as constrained references and as the fastest backend (a QP answer that "
+        f"failed its checks, or a run that stopped early): {named}."
+    ]
 
 
 def headline(rows: pd.DataFrame, nr: int) -> str:

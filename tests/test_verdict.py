@@ -291,6 +291,9 @@ def test_the_whole_verdict_text_of_a_mixed_table() -> None:
     findings = (
         "The fastest constrained backend is `alamir` on `daqp`, with a timed window of 10 µs "
         "(over the scenarios, the median of each run's median step). "
+        "Left out as constrained references and as the fastest backend (a QP answer that "
+        "failed its checks, or a run that stopped early): `wang` on `osqp` (2 of 2 "
+        "scenarios). "
         "Share of steps with an active output constraint in constrained MPC: `a` 0 %, `b` 15 %; "
         "the constraints matter (at least 10%) in 1 of 2 scenarios. "
         "`relaxed` (`closed-form`): timed window 0.1 µs (the median of each run's median "
@@ -335,7 +338,11 @@ def test_with_every_constrained_run_failed_the_verdict_says_so() -> None:
     rows = [_row("alamir", "alamir", "daqp", s, failed_steps=1) for s in ("b", "a")]
     rows += [_relaxed(s) for s in ("b", "a")]
     text = plant_verdict(pd.DataFrame(rows), nr=1)
-    assert text[0].startswith("No constrained MPC run completed without a failed step. `relaxed`")
+    assert text[0].startswith(
+        "No constrained MPC run completed without a failed step. Left out as constrained "
+        "references and as the fastest backend (a QP answer that failed its checks, or a run "
+        "that stopped early): `alamir` on `daqp` (2 of 2 scenarios). `relaxed`"
+    )
     assert text[-2].endswith(
         "computes controls about 100x faster: not tested (no valid constrained run to compare "
         "with)."
