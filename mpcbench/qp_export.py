@@ -46,6 +46,7 @@ from mpcbench.controllers.types import solver_options
 from mpcbench.errors import InputError
 from mpcbench.formatting import strict_json
 from mpcbench.output.atomic import write_atomically
+from mpcbench.output.report import run_stem
 from mpcbench.qp import (
     COMPLEMENTARITY_TOL,
     DUAL_TOL,
@@ -118,7 +119,7 @@ def export(
     for result, key in zip(results, keys, strict=True):
         run, why = export_run(result, key)
         if run is None:
-            skipped.append(f"{_run_name(result)}: {why}")
+            skipped.append(f"{run_stem(result)}: {why}")
         else:
             exported.append(run)
     if not exported:
@@ -179,7 +180,7 @@ def export_run(result: RunResult, key: str) -> tuple[ExportedRun | None, str]:
     if not gap <= REPLAY_TOL:
         return None, f"the replay applied other inputs than the stored run (gap {gap:.3g})"
     assert recorder.shape is not None
-    name = _run_name(result)
+    name = run_stem(result)
     applied = replay.u[: len(recorder.steps)]
     arrays = _arrays(recorder, applied, replay.status[: len(recorder.steps)])
     entry = {
@@ -219,16 +220,7 @@ def qpsolvers_problem(shape: QPShape, step: QPStep, name: str) -> dict[str, obje
     lower = np.isfinite(step.lower) & ~equal
     G_rows = [shape.A[upper], -shape.A[lower]]
     h_rows = [step.upper[upper], -step.lower[lower]]
-    eye = np.eye(shape.n)
-    lb, ub = step.lb, step.ub
-    if not np.isfinite(lb).all():
-        G_rows.append(-eye[np.isfinite(lb)])
-        h_rows.append(-lb[np.isfinite(lb)])
-        lb = None
-    if not np.isfinite(ub).all():
-        G_rows.append(eye[np.isfinite(ub)])
-        h_rows.append(ub[np.isfinite(ub)])
-        ub = None
+    lb, ub = _box_side(step.lb, -1.0, G_rows, h_rows), _box_side(step.ub, 1.0, G_rows, h_rows)
     G, h = np.vstack(G_rows), np.concatenate(h_rows)
     return {
         "P": shape.H.flatten(),
@@ -241,6 +233,19 @@ def qpsolvers_problem(shape: QPShape, step: QPStep, name: str) -> dict[str, obje
         "ub": None if ub is None else ub.copy(),
         "name": name,
     }
+
+
+def _box_side(
+    bound: np.ndarray, sign: float, G_rows: list[np.ndarray], h_rows: list[np.ndarray]
+) -> np.ndarray | None:
+    """One side of the box as it is when finite throughout; else its finite entries as
+    rows sign x_i <= sign bound_i appended to G, h, and None."""
+    if np.isfinite(bound).all():
+        return bound
+    finite = np.isfinite(bound)
+    G_rows.append(sign * np.eye(len(bound))[finite])
+    h_rows.append(sign * bound[finite])
+    return None
 
 
 def _arrays(recorder: Recorder, applied: np.ndarray, status: list[str]) -> dict[str, np.ndarray]:
@@ -293,16 +298,8 @@ def _write(staging: Path, runs: list[ExportedRun], skipped: list[str]) -> None:
         shutil.copyfile(TEMPLATES / template, staging / template)
 
 
-def _run_name(result: RunResult) -> str:
-    plant = result.item.plant.name if result.item is not None else "plant"
-    solver = result.row.get("solver", "")
-    return f"{plant}__{result.scenario}__{result.controller.name}__{solver}"
-
-
 def _copy_step(step: QPStep) -> QPStep:
-    return QPStep(
-        *(np.array(getattr(step, k), dtype=float) for k in ("f", "lower", "upper", "lb", "ub"))
-    )
+    return QPStep(**{k: np.array(getattr(step, k), dtype=float) for k in QPStep.BUFFER_ORDER})
 
 
 def _input_gap(stored: np.ndarray, replay: np.ndarray) -> float:

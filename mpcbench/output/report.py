@@ -141,11 +141,25 @@ def _write_all(
     (staging / "manifest.json").write_text(text + "\n")
 
 
+def run_stem(result: RunResult) -> str:
+    """`<plant>__<scenario>__<controller>__<backend>`: what names a run's files."""
+    t = result.trajectory
+    plant, solver = (
+        (t.plant.name, t.solver)
+        if t is not None
+        else (
+            result.item.plant.name if result.item is not None else "",
+            result.row.get("solver"),
+        )
+    )
+    return f"{plant}__{result.scenario}__{result.controller.name}__{solver}"
+
+
 def _write_trajectories(results: list[RunResult], folder: Path) -> None:
     for result in results:
         if result.trajectory is not None:
             t = result.trajectory
-            name = f"{t.plant.name}__{result.scenario}__{result.controller.name}__{t.solver}.csv"
+            name = f"{run_stem(result)}.csv"
             # 10 significant digits: far below any tolerance compared, half the size. A law
             # with weights gets 17 (round-trip exact), so its steps can be replayed against
             # a high-precision reference (tools/law_accuracy.py).

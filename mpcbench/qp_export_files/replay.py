@@ -36,8 +36,7 @@ def replay(run: dict, arrays: dict[str, np.ndarray], name: str) -> dict[str, obj
     """Solve the run's steps in order with backend `name`."""
     shape = QPShape(arrays["H"], arrays["A"])
     steps = [
-        QPStep(*(arrays[key][k] for key in ("f", "lower", "upper", "lb", "ub")))
-        for k in range(run["steps"])
+        QPStep(**{key: arrays[key][k] for key in QPStep.BUFFER_ORDER}) for k in range(run["steps"])
     ]
     own = run["backend_options"] if name == run["backend"] else {}
     backend = solvers.make_backend(name, warm_start=run["warm_start"], options=own)
