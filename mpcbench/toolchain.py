@@ -6,6 +6,8 @@
 - Flags (`default_flags`): DEFAULT_FLAGS, which keep IEEE semantics (no -ffast-math, no
   FMA contraction), plus -mavx on an x86-64 Linux CPU with AVX; `compile_shared` always
   adds `-shared -fPIC` and `-lm`.
+- Several units (`compile_shared`'s `units`): C files compiled each with its own flags
+  (a vendored solver keeps its authors' flags) into objects linked with the main source.
 - Cache (`default_cache_dir`): $MPCBENCH_CACHE/compiled when set, else
   ~/.cache/mpcbench/compiled: outside the repository and the results folders, so that a
   build (seconds) outlasts its run and every later run and study reuses it. The callers
@@ -24,6 +26,8 @@ import shlex
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
@@ -92,8 +96,25 @@ def find_compiler() -> list[str]:
     return [path]
 
 
-def compile_shared(source: str, target: Path, flags: tuple[str, ...]) -> None:
-    """Compile C `source` into the shared library `target`, atomically (temp file + rename).
+@dataclass(frozen=True)
+class Unit:
+    """One more C file of a library, compiled with its own flags and include folders."""
+
+    path: Path
+    flags: tuple[str, ...]
+    include: tuple[Path, ...] = ()
+
+
+def compile_shared(
+    source: str,
+    target: Path,
+    flags: tuple[str, ...],
+    units: Sequence[Unit] = (),
+    include: tuple[Path, ...] = (),
+) -> None:
+    """Compile C `source` (and `units`, each to an object with its own flags, in parallel)
+    into the shared library `target`, atomically (temp file + rename); `include` are the
+    main source's include folders.
 
     Raises CompilerUnavailable when no compiler is found or compilation fails.
     """
@@ -101,14 +122,45 @@ def compile_shared(source: str, target: Path, flags: tuple[str, ...]) -> None:
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as build:
+            objects = _objects(compiler, units, Path(build))
             c_file = Path(build) / f"{target.stem}.c"
             so_file = Path(build) / target.name
             c_file.write_text(source)
-            command = [*compiler, *flags, "-shared", "-fPIC", "-o", str(so_file), str(c_file)]
-            done = subprocess.run([*command, "-lm"], capture_output=True, text=True, check=False)
-            if done.returncode != 0 or not so_file.is_file():
-                lines = done.stderr.strip().splitlines() or [f"exit status {done.returncode}"]
-                raise CompilerUnavailable(f"compiled fast path: {compiler[0]} failed: {lines[0]}")
+            includes = [f"-I{folder}" for folder in include]
+            command = [*compiler, *flags, *includes, "-shared", "-fPIC", "-o", str(so_file)]
+            _run(compiler, [*command, str(c_file), *objects, "-lm"])
+            if not so_file.is_file():  # a compiler that exits 0 without writing anything
+                _check(compiler, -1, "exit status 0")
             os.replace(so_file, target)
     except OSError as exc:  # cannot run the compiler, or the cache directory is not writable
         raise CompilerUnavailable(f"compiled fast path: cannot build {target}: {exc}") from exc
+
+
+def _objects(compiler: list[str], units: Sequence[Unit], build: Path) -> list[str]:
+    """Each unit compiled to an object in `build`, all at once; their paths."""
+    objects, running = [], []
+    for index, unit in enumerate(units):
+        obj = build / f"{index}_{unit.path.stem}.o"
+        includes = [f"-I{folder}" for folder in unit.include]
+        command = [*compiler, *unit.flags, *includes, "-fPIC", "-c", str(unit.path)]
+        running.append(
+            subprocess.Popen(
+                [*command, "-o", str(obj)], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL
+            )
+        )
+        objects.append(str(obj))
+    for process in running:
+        _, stderr = process.communicate()
+        _check(compiler, process.returncode, stderr.decode(errors="replace"))
+    return objects
+
+
+def _run(compiler: list[str], command: list[str]) -> None:
+    done = subprocess.run(command, capture_output=True, text=True, check=False)
+    _check(compiler, done.returncode, done.stderr)
+
+
+def _check(compiler: list[str], returncode: int, stderr: str) -> None:
+    if returncode != 0:
+        lines = stderr.strip().splitlines() or [f"exit status {returncode}"]
+        raise CompilerUnavailable(f"compiled fast path: {compiler[0]} failed: {lines[0]}")

@@ -24,6 +24,7 @@ tested on the sparse formulation in test_casadi_conic.py)."""
 TOLERANCE = {
     "quadprog": 1e-7,
     "daqp": 1e-7,
+    "daqp-compiled": 1e-7,
     "proxsuite": 1e-6,
     "qpalm": 1e-6,
     "osqp": 1e-5,

@@ -5,6 +5,11 @@ extraction. After the clock, `answer` hands the benchmark's judge (mpcbench.judg
 step's QP data and the solver's answer, which the judge checks against the data, not
 only by the solver's flag; a rejected answer gets the judge's fallback, which it passes
 back through `use_input` so the history holds the input applied.
+
+`CompiledConstrainedMPC` is the same law on a backend of the compiled tier (one that
+offers `bind` and `step`, such as daqp-compiled): the timed window is one native call
+(the data map, the solve, the input and the history), and `answer` reads the step's data
+and the solver's answer from the backend's buffers after the clock.
 """
 
 from __future__ import annotations
@@ -14,12 +19,14 @@ import time
 import numpy as np
 
 from mpcbench.activity import QPActivity
-from mpcbench.formulations.qp import QPFormulation
+from mpcbench.formulations.qp import PARAMETERS, QPFormulation
 from mpcbench.law import Answer, QPAnswer
 from mpcbench.model import Plant
 from mpcbench.qp import QPStep, Solution
 from mpcbench.scenario import Bounds
 from mpcbench.solvers.base import Backend
+
+_concatenate = np.concatenate  # one global lookup in compute(), not two
 
 
 class ConstrainedMPC:
@@ -125,3 +132,51 @@ class ConstrainedMPC:
             "solver": self.backend.settings(),
             "setup_s": self.setup_s,
         }
+
+
+class CompiledConstrainedMPC(ConstrainedMPC):
+    """ConstrainedMPC whose whole step runs in the backend's native code."""
+
+    tier = "compiled"
+
+    def reset(
+        self,
+        x0: np.ndarray,
+        u0: np.ndarray,
+        w_tilde: np.ndarray | None = None,
+        bounds: Bounds | None = None,
+    ) -> None:
+        super().reset(x0, u0, w_tilde, bounds)
+        form, native = self.formulation, self.backend
+        sizes = {name: int(form.step_function.nnz_in(name)) for name in PARAMETERS}
+        native.bind(form.affine.M, sizes, form.input_offsets[0], form.incremental)  # type: ignore[attr-defined]
+        native.x_prev[:] = self._x_prev  # type: ignore[attr-defined]
+        native.u_prev[:] = self._u_prev  # type: ignore[attr-defined]
+        self._head, self._u = native.head, native.u.view()  # type: ignore[attr-defined]
+        self._u.flags.writeable = False
+        self._native_step, self._handle = native.native_step, native.handle  # type: ignore[attr-defined]
+
+    def compute(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> np.ndarray:
+        """The step's data into the native buffer, one native call (data map, solve,
+        first planned move, history): the timed window. The input is the backend's
+        buffer, read-only until the next step, as the relaxed law's compiled path gives
+        it."""
+        _concatenate(
+            (x, w_tilde.reshape(-1), bounds.ymin, bounds.ymax, bounds.umin, bounds.umax),
+            out=self._head,
+        )
+        self._native_step(self._handle)
+        return self._u
+
+    def answer(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> Answer:
+        """The step's data and the solver's answer from the backend's buffers, after the
+        clock; the input is the one the native step applied."""
+        self._pending = self.backend.last()  # type: ignore[attr-defined]
+        self._u_before = self._u_prev
+        self._u_prev = self.backend.u.copy()  # type: ignore[attr-defined]
+        return super().answer(x, w_tilde, bounds)
+
+    def use_input(self, u: np.ndarray) -> None:
+        """The judge applied u: the native history's u(k-1) too."""
+        super().use_input(u)
+        self.backend.u_prev[:] = u  # type: ignore[attr-defined]

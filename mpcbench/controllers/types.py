@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from mpcbench import solvers
-from mpcbench.controllers.constrained import ConstrainedMPC
+from mpcbench.controllers.constrained import CompiledConstrainedMPC, ConstrainedMPC
 from mpcbench.controllers.law_file import LawFile, is_law_file, load_law_file
 from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
 from mpcbench.controllers.relaxed_paths import PATHS as RELAXED_PATHS
@@ -320,10 +320,11 @@ def _check_constrained(spec: ControllerSpec, plant: Plant) -> None:
 
 
 def _build_constrained(spec: ControllerSpec, plant: Plant) -> ConstrainedMPC:
+    """The law on its backend: a backend of the compiled tier runs the whole step."""
     _check_constrained(spec, plant)
-    return ConstrainedMPC(
-        plant, formulation(spec, plant), _backend(spec), preview=flag(spec, "preview")
-    )
+    backend = _backend(spec)
+    law = CompiledConstrainedMPC if getattr(backend, "tier", "") == "compiled" else ConstrainedMPC
+    return law(plant, formulation(spec, plant), backend, preview=flag(spec, "preview"))
 
 
 def _cvxpy_mpc() -> Any:

@@ -13,7 +13,8 @@ import importlib.util
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from mpcbench.errors import SolverNotFound
+from mpcbench.errors import CompilerUnavailable, SolverNotFound
+from mpcbench.toolchain import find_compiler
 
 if TYPE_CHECKING:  # the backends' protocol imports mpcbench.qp and its numba kernels
     from mpcbench.solvers.base import Backend
@@ -31,6 +32,8 @@ class BackendInfo:
     """For backends behind casadi.conic: the plugin that the casadi build must have."""
     needs_stages: bool = False
     """Needs the multi-stage structure (QPShape.stages) of a sparse formulation."""
+    needs_compiler: bool = False
+    """Builds native code at its first run: without a C compiler it is not installed."""
 
 
 REGISTRY: dict[str, BackendInfo] = {
@@ -85,6 +88,15 @@ REGISTRY: dict[str, BackendInfo] = {
             "DAQP dual active set",
         ),
         BackendInfo(
+            "daqp-compiled",
+            "daqp_compiled",
+            "DAQPCompiledBackend",
+            ("numpy",),
+            "set CC to a C compiler, or install gcc",
+            "DAQP's C solver and the QP data map in one native call per step (compiled tier)",
+            needs_compiler=True,
+        ),
+        BackendInfo(
             "quadprog",
             "quadprog_",
             "QuadprogBackend",
@@ -136,10 +148,20 @@ def is_installed(name: str) -> bool:
     info = _info(name)
     if not all(importlib.util.find_spec(package) is not None for package in info.requires):
         return False
+    if info.needs_compiler and not _has_compiler():
+        return False
     if info.casadi_plugin is not None:
         import casadi
 
         return bool(casadi.has_conic(info.casadi_plugin))
+    return True
+
+
+def _has_compiler() -> bool:
+    try:
+        find_compiler()
+    except CompilerUnavailable:
+        return False
     return True
 
 
@@ -174,6 +196,8 @@ def make_backend(
 ) -> Backend:
     """A fresh backend; `options` are the solver's own settings (tolerances, limits)."""
     info = _info(name)
+    if info.needs_compiler and not _has_compiler():
+        raise SolverNotFound(f"solver {name!r}: needs a C compiler; {info.install}")
     if not is_installed(name):
         raise SolverNotFound(
             f"solver {name!r}: package {'/'.join(info.requires)} "

@@ -16,8 +16,8 @@ and lower/upper bits in `sense`) and the next solve starts from it. Passing `sen
 hand, as `daqp.solve` would need, marks a constraint active at its *upper* bound only
 (bit 2 flags "at lower"), so the workspace is the safer route. A cold backend resets
 `sense` to zeros before every solve (DAQP copies the array into its workspace and
-leaves ours as it is). primal_tol is tightened from 1e-6 to 1e-9 to match the other
-backends; dual_tol stays at DAQP's 1e-12.
+leaves ours as it is). The settings are mpcbench.solvers.daqp_settings', shared with
+the compiled backend.
 """
 
 from __future__ import annotations
@@ -29,33 +29,9 @@ import numpy as np
 
 from mpcbench.qp import QPShape, QPStep, Solution
 from mpcbench.solvers.base import Stopwatch, merge_options
-
-INFINITY = 1e30
-
-EXITFLAGS = {
-    2: "soft optimal",
-    1: "optimal",
-    -1: "infeasible",
-    -2: "cycling",
-    -3: "unbounded",
-    -4: "iteration limit",
-    -5: "nonconvex",
-    -6: "overdetermined initial working set",
-}
-STATUS = {flag: f"{flag} ({text})" for flag, text in EXITFLAGS.items()}
+from mpcbench.solvers.daqp_settings import DEFAULTS, INFINITY, status
 
 DETERMINISTIC = True  # bit-identical run to run (tests/test_determinism.py)
-
-DEFAULTS: dict[str, object] = {
-    "primal_tol": 1e-9,
-    "dual_tol": 1e-12,
-    "zero_tol": 1e-11,
-    "pivot_tol": 1e-8,
-    "progress_tol": 1e-14,
-    "cycle_tol": 10,
-    "iter_limit": 10000,
-    "eps_prox": 0.0,
-}
 
 
 class DAQPBackend:
@@ -104,7 +80,7 @@ class DAQPBackend:
             return Solution(
                 found=False,
                 x=np.full(self._n, np.nan),
-                status=f"setup {flag} ({EXITFLAGS.get(flag, 'unknown exitflag')})",
+                status=f"setup {status(flag)}",
             )
         watch = Stopwatch()
         upper, lower = self._bounds(step)
@@ -123,7 +99,7 @@ class DAQPBackend:
             x=x,
             y=lam[n:],
             z=lam[:n],
-            status=STATUS.get(exitflag) or f"{exitflag} (unknown exitflag)",
+            status=status(exitflag),
             iterations=int(info["iterations"]),
             update_s=update_s,
             solve_s=solve_s,
