@@ -357,19 +357,23 @@ def _controllers(
 
 
 def _with_paths(study: Study, paths: Any) -> Study:
-    """The study with each controller that has numeric paths (a `path` field) run on
-    every path of `paths`."""
+    """The study with each controller that has numeric paths (ControllerType.paths) run
+    on every path of `paths` that its type has."""
     controllers: list[ControllerSpec] = []
     expanded_names: set[tuple[str, str]] = set()
+    known = [p for kind in TYPES.values() for p in kind.paths]
+    if not isinstance(paths, list) or not paths or any(p not in known for p in paths):
+        raise InputError(f"suite.relaxed_paths: expected a list of {list(dict.fromkeys(known))}")
     for spec in study.controllers:
-        if "path" not in spec.kind.fields:
+        own = [p for p in paths if p in spec.kind.paths]
+        if not own:
             controllers.append(spec)
             continue
         key = (spec.name, repr(spec.settings.get("reading")))
         if key in expanded_names:  # already expanded from another of its paths
             continue
         expanded_names.add(key)
-        settings = {**spec.settings, "path": paths}
+        settings = {**spec.settings, "path": own}
         specs, _ = spec.kind.specs(spec.name, spec.type, settings, "suite.relaxed_paths")
         for expanded in specs:
             expanded.check(study.plant)

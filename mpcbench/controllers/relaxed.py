@@ -26,19 +26,27 @@ applies its law-failure policy, passing a fallback input back through `use_input
 
 from __future__ import annotations
 
+import logging
 import time
 
 import numpy as np
 import scipy.linalg
 
 from mpcbench.controllers.relaxed_paths import PATHS, PathAnswer
-from mpcbench.errors import InputError
+from mpcbench.errors import CompilerUnavailable, InputError
 from mpcbench.fastpaths.dense import DensePath
+from mpcbench.fastpaths.gain import GainStep
 from mpcbench.fastpaths.stiff import FAST_SPREAD, StiffSolver, scaled_weights, spread
 from mpcbench.formulations.relaxed import Reading
 from mpcbench.law import Answer
 from mpcbench.model import Plant, diagonal_weights
 from mpcbench.scenario import Bounds
+
+LOG = logging.getLogger("mpcbench")
+_concatenate = np.concatenate  # one global lookup in compute(), not two
+CONSTANT_WEIGHT_PATHS = ("dense", "compiled")
+"""The constant-weight law's numeric paths: the gain product in numpy (interpreted) or
+in C (compiled, fastpaths/gain.py)."""
 
 
 class ConstantWeightMPC:
@@ -48,12 +56,26 @@ class ConstantWeightMPC:
     u(k-1)), the first move of -H^-1 (F1 x + F2 w~ + F3 u(k-1)): the gain is computed once
     at setup (H's Cholesky factor applied to F1 and to the columns of F2 and F3) and the
     timed window is one product with the stacked [x; w~; u(k-1)]. The whole plan, for
-    the judge, is solved after the clock from the same factor."""
+    the judge, is solved after the clock from the same factor.
+
+    `path = "compiled"` runs the same product as one native call (fastpaths/gain.py, the
+    compiled tier); without a C compiler it falls back to numpy with one message."""
 
     name = "unconstrained"
     solver = "closed-form"
+    tier = "interpreted"
 
-    def __init__(self, plant: Plant, N: int, q: object, r: object, preview: bool = False) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        N: int,
+        q: object,
+        r: object,
+        preview: bool = False,
+        path: str = "dense",
+    ) -> None:
+        if path not in CONSTANT_WEIGHT_PATHS:
+            raise InputError(f"path: expected one of {list(CONSTANT_WEIGHT_PATHS)}, got {path!r}")
         self.plant, self.N, self.preview = plant, N, preview
         self.q, self.r = diagonal_weights(plant, q, r)
         self._dense = DensePath(plant, N)
@@ -67,6 +89,20 @@ class ConstantWeightMPC:
         self.u_prev = np.zeros(plant.nu)
         self._u_before = self.u_prev
         self._solve_ns = 0
+        self._native = self._compiled() if path == "compiled" else None
+        if self._native is not None:
+            self.compute = self._compute_native  # type: ignore[method-assign]
+            self.solver, self.tier = "closed-form-compiled", "compiled"
+            self._head, self._u = self._native.head, self._native.u.view()
+            self._u.flags.writeable = False
+            self._step, self._handle = self._native.native_step, self._native.handle
+
+    def _compiled(self) -> GainStep | None:
+        try:
+            return GainStep(self._gain, self.plant.nu)
+        except CompilerUnavailable as exc:
+            LOG.warning("unconstrained: %s; the gain product runs in numpy instead", exc)
+            return None
 
     def reset(
         self,
@@ -76,6 +112,8 @@ class ConstantWeightMPC:
         bounds: Bounds | None = None,
     ) -> None:
         self.u_prev = np.array(u0, dtype=float)
+        if self._native is not None:
+            self._native.u_prev[:] = self.u_prev
 
     def _feedback_gain(self) -> np.ndarray:
         """-[K_x | K_w | K_u]: the first move of the minimiser as one matrix of the
@@ -95,8 +133,17 @@ class ConstantWeightMPC:
         self._u_before, self.u_prev = self.u_prev, u
         return u
 
+    def _compute_native(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> np.ndarray:
+        """The compiled path's window: x and w~ into the native buffer, one call (the
+        product and u(k-1) <- u). The input is the library's buffer, read-only."""
+        _concatenate((x, w_tilde.reshape(-1)), out=self._head)
+        self._step(self._handle)
+        return self._u
+
     def answer(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> Answer:
         """The weights, K_N and the whole unsaturated plan u~ of the step (after the clock)."""
+        if self._native is not None:  # the history the native step used, and its input
+            self._u_before, self.u_prev = self.u_prev, self._native.u.copy()
         g = self._dense.linear_term(self.q, self.r, self._u_before, w_tilde)
         plan = -(scipy.linalg.cho_solve(self._factor, g) + self._HinvF1 @ x)
         return Answer(
@@ -105,15 +152,18 @@ class ConstantWeightMPC:
             q=self.q,
             r=self.r,
             plan=plan,
-            diagnostics={"solve_us": self._solve_ns / 1e3},
+            diagnostics={} if self._native is not None else {"solve_us": self._solve_ns / 1e3},
         )
 
     def use_input(self, u: np.ndarray) -> None:
         self.u_prev = u
+        if self._native is not None:
+            self._native.u_prev[:] = u
 
     def parameters(self) -> dict[str, object]:
         return {
             "type": self.name,
+            "path": "compiled" if self._native is not None else "dense",
             "N": self.N,
             "q": self.q.tolist(),
             "r": self.r.tolist(),

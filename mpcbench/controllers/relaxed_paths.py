@@ -365,4 +365,3 @@ PATHS: dict[str, Callable[[Plant, int, Reading, DensePath], RelaxedPath]] = {
     "riccati": riccati_path,
     "compiled": compiled_path,
 }
-

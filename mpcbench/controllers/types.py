@@ -34,7 +34,7 @@ import numpy as np
 from mpcbench import solvers
 from mpcbench.controllers.constrained import CompiledConstrainedMPC, ConstrainedMPC
 from mpcbench.controllers.law_file import LawFile, is_law_file, load_law_file
-from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
+from mpcbench.controllers.relaxed import CONSTANT_WEIGHT_PATHS, ConstantWeightMPC, RelaxedMPC
 from mpcbench.controllers.relaxed_paths import PATHS as RELAXED_PATHS
 from mpcbench.controllers.relaxed_paths import SOLVER_NAMES
 from mpcbench.errors import InputError, SolverNotFound
@@ -91,7 +91,7 @@ class ControllerSpec:
         """What the solver column says: the backend, or the closed form's numeric path."""
         if self.solver:
             return self.solver
-        if self.type == "relaxed":
+        if self.kind.paths:
             return SOLVER_NAMES.get(self.settings.get("path", "dense"), "closed-form")
         return self.kind.solver_name
 
@@ -153,6 +153,9 @@ class ControllerType:
 
     per_backend: bool = False
     """One run per QP backend (`solvers = [...]`)."""
+    paths: tuple[str, ...] = ()
+    """Its numeric paths (the `path` field; mpcbench.controllers.relaxed_paths.SOLVER_NAMES
+    names each in the solver column): a suite's `relaxed_paths` runs it on those it has."""
     stages: bool = False
     """Its QP carries the multi-stage structure (backends that need stages suit it)."""
     defaults: dict[str, Any] = field(default_factory=dict)
@@ -250,6 +253,11 @@ def _check_unconstrained(spec: ControllerSpec, plant: Plant) -> None:
     horizon(spec)
     flag(spec, "preview")
     diagonal_weights(plant, setting(spec, "q"), setting(spec, "r"))
+    path = setting(spec, "path")
+    if path not in CONSTANT_WEIGHT_PATHS:
+        raise InputError(
+            f"controller.path: expected one of {list(CONSTANT_WEIGHT_PATHS)}, got {path!r}"
+        )
 
 
 def _build_unconstrained(spec: ControllerSpec, plant: Plant) -> ConstantWeightMPC:
@@ -259,6 +267,7 @@ def _build_unconstrained(spec: ControllerSpec, plant: Plant) -> ConstantWeightMP
         setting(spec, "q"),
         setting(spec, "r"),
         preview=flag(spec, "preview"),
+        path=setting(spec, "path"),
     )
 
 
@@ -436,10 +445,18 @@ def relaxed_specs(
             )[0]
         ]
         return specs, []
+    return path_specs(name, kind, settings, where)
+
+
+def path_specs(
+    name: str, kind: str, settings: dict[str, Any], where: str
+) -> tuple[list[ControllerSpec], list[str]]:
+    """One spec per numeric path of `path` (one name or a list of the type's paths)."""
+    allowed = controller_type(kind).paths
     paths = settings.get("path", "dense")
     paths = [paths] if isinstance(paths, str) else paths
-    if not isinstance(paths, list) or not paths or any(p not in RELAXED_PATHS for p in paths):
-        raise InputError(f"{where}.path: expected one or a list of {list(RELAXED_PATHS)}")
+    if not isinstance(paths, list) or not paths or any(p not in allowed for p in paths):
+        raise InputError(f"{where}.path: expected one or a list of {list(allowed)}")
     unique_names(paths, f"{where}.path")
     specs = [
         ControllerSpec(
@@ -525,13 +542,17 @@ TYPES: dict[str, ControllerType] = {
         exact_law=_exact_dense_relaxed,
         role="candidate",
         expand=relaxed_specs,
+        paths=tuple(RELAXED_PATHS),
     ),
     "unconstrained": ControllerType(
-        frozenset({"q", "r", "preview", "on_law_failure"}),
+        frozenset({"q", "r", "preview", "path", "on_law_failure"}),
         _check_unconstrained,
         _build_unconstrained,
-        defaults={"preview": False},
-        description="the same cost with constant weights q, r, no constraints",
+        defaults={"preview": False, "path": "dense"},
+        description="the same cost with constant weights q, r, no constraints "
+        "(path: dense numpy or compiled C)",
+        expand=path_specs,
+        paths=CONSTANT_WEIGHT_PATHS,
     ),
     "alamir": ControllerType(
         CONSTRAINED_FIELDS | SOFT_FIELDS,
