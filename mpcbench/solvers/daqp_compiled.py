@@ -17,10 +17,14 @@ Choices:
 - **One library for every plant and horizon.** The map is data, not code: the
   formulation's exact affine map out = M [p; 1] (mpcbench.formulations.qp.AffineStep) is
   handed to the library as a CSR matrix at `bind`, so the library is compiled once per
-  machine (about 10 s on two cores; cached under mpcbench.toolchain's cache folder by
-  a hash of every source and flag) and no plant or horizon needs a compiler run.
-  CSR is the structure of the map: the bound rows are tiled copies of the step's bounds
-  (one entry each, plus x's for an output row), only f's rows are dense.
+  machine (about 4 s on two cores; cached under mpcbench.toolchain's cache folder by a
+  hash of every source, flag and the compiler) and no plant or horizon needs a compiler
+  run. CSR is the structure of the map: the bound rows are tiled copies of the step's
+  bounds (one entry each, plus x's terms for an output row), only f's rows are dense;
+  and a missing bound stays ±inf (a dense product would give inf * 0 = NaN). Measured
+  on the 747 (N = 20, 200 rows, about 2300 entries): the map about 0.9 us, the LDP update
+  about 0.9 us, DAQP's solve 1.2 us, the Python around them (the concatenate and the
+  ctypes call) about 1.3 us; storing f's rows by columns (vectorised) was no faster.
 - **The workspace persists across steps** (`setup`: H factored and A transformed once,
   from the first step's data, as `daqp.Model.setup` does). A step updates the LDP for f
   and the bounds only, and starts from the last working set (warm) or from an empty one
