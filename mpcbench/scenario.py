@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.linalg
@@ -13,12 +14,22 @@ from mpcbench.model import Plant, as_vector, bound_sizes, is_finite_number
 
 @dataclass(frozen=True)
 class Bounds:
-    """Output and input bounds active at one instant."""
+    """Output and input bounds active at one instant.
+
+    `stacked` is the same four as one vector [ymin | ymax | umin | umax], for a law that
+    reads them as one block (a compiled step copies them into its C buffer with one
+    array instead of four). The closed loop hands every law bounds whose `stacked` is
+    a row of the scenario's schedule, made once per run (`Scenario.bounds_at`); bounds
+    built by hand stack their four arrays at the first use."""
 
     ymin: np.ndarray
     ymax: np.ndarray
     umin: np.ndarray
     umax: np.ndarray
+
+    @cached_property
+    def stacked(self) -> np.ndarray:
+        return np.concatenate((self.ymin, self.ymax, self.umin, self.umax))
 
 
 MAX_STEPS = 100_000
@@ -115,6 +126,17 @@ class Scenario:
             bound_changes=tuple(bound_changes),
             **schedule,
         )
+
+    @cached_property
+    def stacked_bounds(self) -> np.ndarray:
+        """[ymin | ymax | umin | umax] at every step, one row per step."""
+        return np.hstack((self.ymin, self.ymax, self.umin, self.umax))
+
+    def bounds_at(self, k: int) -> Bounds:
+        """The bounds active at step k, views into the schedule (`stacked` included)."""
+        bounds = Bounds(self.ymin[k], self.ymax[k], self.umin[k], self.umax[k])
+        bounds.__dict__["stacked"] = self.stacked_bounds[k]
+        return bounds
 
     def preview(self, k: int, N: int, use_preview: bool) -> np.ndarray:
         """w~ at instant k: w(k+1..k+N) from the schedule, or w(k) repeated N times."""

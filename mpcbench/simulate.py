@@ -250,7 +250,7 @@ def _reset(controller: Judged, scenario: Scenario) -> None:
 
 
 def _bounds(scenario: Scenario, k: int) -> Bounds:
-    return Bounds(scenario.ymin[k], scenario.ymax[k], scenario.umin[k], scenario.umax[k])
+    return scenario.bounds_at(k)
 
 
 def _stability_indicator(plant: Plant, result: StepResult) -> float:

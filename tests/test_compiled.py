@@ -500,7 +500,7 @@ def test_a_non_finite_compiled_step_is_solved_by_the_dense_path(monkeypatch) -> 
     )
     law = Judged(RelaxedMPC(plant, 10, 3.7, reading, path="compiled"), plant)
     library = law._path._path  # the CompiledPath behind the relaxed path
-    real, calls = library.compute, []
+    real, calls = library.compute_stacked, []
 
     def faulty(*args):  # type: ignore[no-untyped-def]
         u = real(*args)
@@ -509,7 +509,7 @@ def test_a_non_finite_compiled_step_is_solved_by_the_dense_path(monkeypatch) -> 
             library._out[library.output_slices["u"]] = np.nan
         return u
 
-    monkeypatch.setattr(library, "compute", faulty)
+    monkeypatch.setattr(library, "compute_stacked", faulty)
     faulted = simulate(plant, scenario, law)
     assert faulted.status[5] == "ill-conditioned" and faulted.status.count("ill-conditioned") == 1
     assert faulted.run_status == clean.run_status and "law-failed" not in faulted.status

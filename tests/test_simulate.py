@@ -14,7 +14,7 @@ from mpcbench.controllers.relaxed import ConstantWeightMPC, RelaxedMPC
 from mpcbench.formulations.relaxed import PAPER_LITERAL, READINGS
 from mpcbench.judge import Judged, Policy
 from mpcbench.metrics import run_metrics
-from mpcbench.scenario import Scenario
+from mpcbench.scenario import Bounds, Scenario
 from mpcbench.simulate import simulate
 from mpcbench.studyfile import load_study
 
@@ -134,3 +134,19 @@ def test_preview_sees_the_next_reference_step() -> None:
     before = slice(0, 10)
     assert np.all(blind.u[before] == 0.0)
     assert seeing.u[9, 0] > 0.0
+
+
+def test_the_bounds_a_law_gets_stack_their_four_vectors() -> None:
+    # The closed loop hands out views of one per-run schedule; bounds built by hand
+    # stack their arrays at the first use. Either way `stacked` is [ymin|ymax|umin|umax].
+    study = load_study(Path(__file__).resolve().parent.parent / "studies" / "paper_tape.toml")
+    scenario = study.scenarios[1]
+    for k in (0, scenario.steps // 2, scenario.steps - 1):
+        bounds = scenario.bounds_at(k)
+        expected = np.concatenate(
+            (scenario.ymin[k], scenario.ymax[k], scenario.umin[k], scenario.umax[k])
+        )
+        assert np.array_equal(bounds.stacked, expected)
+        assert np.shares_memory(bounds.stacked, scenario.stacked_bounds)
+    by_hand = Bounds(np.array([-1.0]), np.array([2.0]), np.array([-3.0]), np.array([4.0]))
+    assert by_hand.stacked.tolist() == [-1.0, 2.0, -3.0, 4.0]

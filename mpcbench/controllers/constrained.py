@@ -157,14 +157,12 @@ class CompiledConstrainedMPC(ConstrainedMPC):
         self._native_step, self._handle = native.native_step, native.handle  # type: ignore[attr-defined]
 
     def compute(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> np.ndarray:
-        """The step's data into the native buffer, one native call (data map, solve,
-        first planned move, history): the timed window. The input is the backend's
+        """The step's data into the native buffer (x, w~ and the bounds as one vector,
+        Bounds.stacked), one native call (data map, solve, first planned move,
+        history): the timed window. The input is the backend's
         buffer, read-only until the next step, as the relaxed law's compiled path gives
         it."""
-        _concatenate(
-            (x, w_tilde.reshape(-1), bounds.ymin, bounds.ymax, bounds.umin, bounds.umax),
-            out=self._head,
-        )
+        _concatenate((x, w_tilde.reshape(-1), bounds.stacked), out=self._head)
         self._native_step(self._handle)
         return self._u
 

@@ -284,7 +284,7 @@ class Compiled:
     def compute(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> np.ndarray:
         path = self._path
         start = time.perf_counter_ns()
-        u = path.compute(x, w_tilde, bounds.ymin, bounds.ymax, bounds.umin, bounds.umax)
+        u = path.compute_stacked(x, w_tilde, bounds.stacked)
         self._fallback = None
         again = self._solve_again(x, w_tilde)
         if again is not None:

@@ -627,6 +627,18 @@ class CompiledPath:
         Non-finite weights and inputs come back as they are.
         """
         _concatenate((x, w_tilde.reshape(-1), ymin, ymax, umin, umax), out=self._data)
+        return self._run()
+
+    def compute_stacked(
+        self, x: np.ndarray, w_tilde: np.ndarray, bounds: np.ndarray
+    ) -> np.ndarray:
+        """`compute` with the bounds as one vector [ymin | ymax | umin | umax]
+        (mpcbench.scenario.Bounds.stacked): one concatenate of three arrays."""
+        _concatenate((x, w_tilde.reshape(-1), bounds), out=self._data)
+        return self._run()
+
+    def _run(self) -> np.ndarray:
+        """The C code on the step's data, then the history shifted."""
         self._trigger()
         self._history[:] = self._next_history
         return self.u

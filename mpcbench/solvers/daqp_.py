@@ -29,7 +29,7 @@ import numpy as np
 
 from mpcbench.qp import QPShape, QPStep, Solution
 from mpcbench.solvers.base import Stopwatch, merge_options
-from mpcbench.solvers.daqp_settings import DEFAULTS, INFINITY, status
+from mpcbench.solvers.daqp_settings import DEFAULTS, INFINITY, status, warm_start_settings
 
 DETERMINISTIC = True  # bit-identical run to run (tests/test_determinism.py)
 
@@ -111,11 +111,7 @@ class DAQPBackend:
             "package": "daqp",
             "version": importlib.metadata.version("daqp"),
             "interface": "daqp.Model (setup once, update per step)",
-            "warm_start": self.warm_start,
-            "warm_start_mechanism": "working set kept in the workspace"
-            if self.warm_start
-            else "sense reset to zeros before each solve",
-            "infinity": INFINITY,
+            **warm_start_settings(self.warm_start),
             "deterministic": DETERMINISTIC,
             **self.options,
         }

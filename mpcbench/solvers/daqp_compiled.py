@@ -56,7 +56,7 @@ import numpy as np
 from mpcbench.errors import CompilerUnavailable, InputError
 from mpcbench.qp import QPShape, QPStep, Solution
 from mpcbench.solvers.base import merge_options
-from mpcbench.solvers.daqp_settings import DEFAULTS, INFINITY, status
+from mpcbench.solvers.daqp_settings import DEFAULTS, INFINITY, status, warm_start_settings
 from mpcbench.toolchain import (
     Unit,
     compile_shared,
@@ -282,11 +282,7 @@ class DAQPCompiledBackend:
             "daqp_flags": list(DAQP_FLAGS),
             "step_flags": list(default_flags()),
             "library": self._library.name,
-            "warm_start": self.warm_start,
-            "warm_start_mechanism": "working set kept in the workspace"
-            if self.warm_start
-            else "sense reset to zeros before each solve",
-            "infinity": INFINITY,
+            **warm_start_settings(self.warm_start),
             "deterministic": DETERMINISTIC,
             **self.options,
         }

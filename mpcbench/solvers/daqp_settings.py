@@ -39,3 +39,13 @@ DEFAULTS: dict[str, object] = {
 
 def status(exitflag: int) -> str:
     return STATUS.get(exitflag) or f"{exitflag} (unknown exitflag)"
+
+
+def warm_start_settings(warm_start: bool) -> dict[str, object]:
+    """The manifest's warm-start entries, the same for both backends."""
+    mechanism = "working set kept in the workspace" if warm_start else "sense reset to zeros"
+    return {
+        "warm_start": warm_start,
+        "warm_start_mechanism": mechanism + ("" if warm_start else " before each solve"),
+        "infinity": INFINITY,
+    }
