@@ -6,8 +6,8 @@ step's QP data and the solver's answer, which the judge checks against the data,
 only by the solver's flag; a rejected answer gets the judge's fallback, which it passes
 back through `use_input` so the history holds the input applied.
 
-`CompiledConstrainedMPC` is the same law on a backend of the compiled tier (one that
-offers `bind` and `step`, such as daqp-compiled): the timed window is one native call
+`CompiledConstrainedMPC` is the same law on a backend of the compiled tier (a
+`WholeStep`, such as daqp-compiled): the timed window is one native call
 (the data map, the solve, the input and the history), and `answer` reads the step's data
 and the solver's answer from the backend's buffers after the clock.
 """
@@ -15,6 +15,7 @@ and the solver's answer from the backend's buffers after the clock.
 from __future__ import annotations
 
 import time
+from typing import cast
 
 import numpy as np
 
@@ -24,7 +25,7 @@ from mpcbench.law import Answer, QPAnswer
 from mpcbench.model import Plant
 from mpcbench.qp import QPStep, Solution
 from mpcbench.scenario import Bounds
-from mpcbench.solvers.base import Backend
+from mpcbench.solvers.base import Backend, WholeStep
 
 _concatenate = np.concatenate  # one global lookup in compute(), not two
 
@@ -139,6 +140,16 @@ class CompiledConstrainedMPC(ConstrainedMPC):
 
     tier = "compiled"
 
+    def __init__(
+        self,
+        plant: Plant,
+        formulation: QPFormulation,
+        backend: Backend,
+        preview: bool = False,
+    ) -> None:
+        super().__init__(plant, formulation, backend, preview)
+        self._native = cast(WholeStep, backend)
+
     def reset(
         self,
         x0: np.ndarray,
@@ -147,14 +158,14 @@ class CompiledConstrainedMPC(ConstrainedMPC):
         bounds: Bounds | None = None,
     ) -> None:
         super().reset(x0, u0, w_tilde, bounds)
-        form, native = self.formulation, self.backend
+        form, native = self.formulation, self._native
         sizes = {name: int(form.step_function.nnz_in(name)) for name in PARAMETERS}
-        native.bind(form.affine.M, sizes, form.input_offsets[0], form.incremental)  # type: ignore[attr-defined]
-        native.x_prev[:] = self._x_prev  # type: ignore[attr-defined]
-        native.u_prev[:] = self._u_prev  # type: ignore[attr-defined]
-        self._head, self._u = native.head, native.u.view()  # type: ignore[attr-defined]
+        native.bind(form.affine.M, sizes, form.input_offsets[0], form.incremental)
+        native.x_prev[:] = self._x_prev
+        native.u_prev[:] = self._u_prev
+        self._head, self._u = native.head, native.u.view()
         self._u.flags.writeable = False
-        self._native_step, self._handle = native.native_step, native.handle  # type: ignore[attr-defined]
+        self._native_step, self._handle = native.native_step, native.handle
 
     def compute(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> np.ndarray:
         """The step's data into the native buffer (x, w~ and the bounds as one vector,
@@ -169,12 +180,12 @@ class CompiledConstrainedMPC(ConstrainedMPC):
     def answer(self, x: np.ndarray, w_tilde: np.ndarray, bounds: Bounds) -> Answer:
         """The step's data and the solver's answer from the backend's buffers, after the
         clock; the input is the one the native step applied."""
-        self._pending = self.backend.last()  # type: ignore[attr-defined]
+        self._pending = self._native.last()
         self._u_before = self._u_prev
-        self._u_prev = self.backend.u.copy()  # type: ignore[attr-defined]
+        self._u_prev = self._native.u.copy()
         return super().answer(x, w_tilde, bounds)
 
     def use_input(self, u: np.ndarray) -> None:
         """The judge applied u: the native history's u(k-1) too."""
         super().use_input(u)
-        self.backend.u_prev[:] = u  # type: ignore[attr-defined]
+        self._native.u_prev[:] = u

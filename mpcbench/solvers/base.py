@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Protocol
+from typing import Any, Protocol
+
+import numpy as np
 
 from mpcbench.errors import InputError
 from mpcbench.qp import QPShape, QPStep, Solution
@@ -26,6 +28,29 @@ class Backend(Protocol):
 
     def settings(self) -> dict[str, object]:
         """Tolerances, iteration limits, warm start: everything that decides the answer."""
+
+
+class WholeStep(Backend, Protocol):
+    """A backend of the compiled tier: after `setup`, `bind` hands it the formulation's
+    affine data map (mpcbench.formulations.qp.AffineStep.M, its column blocks by
+    name, where the first planned move starts, whether the QP is in increments), and
+    `native_step(handle)` then runs a whole step on the step's data written into `head`
+    (x, then the other blocks in their order), leaving the applied input in `u` and the
+    history in `x_prev`, `u_prev`; `last()` gives that step's QP data and answer."""
+
+    tier: str
+    handle: Any
+    native_step: Any
+    head: np.ndarray
+    u: np.ndarray
+    x_prev: np.ndarray
+    u_prev: np.ndarray
+
+    def bind(
+        self, M: np.ndarray, blocks: dict[str, int], move_at: int, incremental: bool
+    ) -> None: ...
+
+    def last(self) -> tuple[QPStep, Solution]: ...
 
 
 class Stopwatch:
