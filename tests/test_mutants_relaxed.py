@@ -203,6 +203,7 @@ def test_constant_weight_law_records_on_a_fake_clock(monkeypatch: pytest.MonkeyP
     np.testing.assert_allclose(result.K_N, K_N, rtol=1e-12)
     assert law.law.parameters() == {
         "type": "unconstrained",
+        "path": "dense",
         "N": 3,
         "q": [4.0],
         "r": [1.0],

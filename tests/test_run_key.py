@@ -99,6 +99,8 @@ ALTERNATIVE: dict[str, object] = {
     "dumax": [0.5],
 }
 """Per setting, a valid value other than the study's or the type's default."""
+ALTERNATIVE_FOR: dict[tuple[str, str], object] = {("unconstrained", "path"): "compiled"}
+"""Where a type takes other values for a setting: (controller, setting) -> value."""
 NOT_A_SETTING = {"solvers", "solver_options"}
 """Fields that select backends (their runs), tested on their own below."""
 
@@ -259,8 +261,9 @@ def test_each_controller_setting_decides_that_controllers_runs_only(
 ) -> None:
     def edit(data: dict[str, Any]) -> None:
         spec = next(c for c in data["controllers"] if c["name"] == controller)
-        assert spec.get(field) != ALTERNATIVE[field]
-        spec[field] = ALTERNATIVE[field]
+        value = ALTERNATIVE_FOR.get((controller, field), ALTERNATIVE[field])
+        assert spec.get(field) != value
+        spec[field] = value
 
     base, edited = _keys(BASE, environment), _keys(_edited(edit), environment)
     assert _changed(base, edited) == _runs(controllers=(controller,))
