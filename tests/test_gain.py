@@ -100,12 +100,15 @@ def test_without_a_compiler_the_law_runs_in_numpy_with_a_message(
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     monkeypatch.setenv("MPCBENCH_CACHE", str(tmp_path))
     gain.library.cache_clear()
+    # the package's logger only goes to caplog's handler here, whatever an earlier test
+    # (the command line's setup) did to it
+    monkeypatch.setattr(logging.getLogger("mpcbench"), "handlers", [caplog.handler])
     try:
         spec, study = _spec("tape", "compiled")
         with caplog.at_level(logging.WARNING, logger="mpcbench"):
             law = spec.build(study.plant).law
         assert law.tier == "interpreted" and law.solver == "closed-form"
-        assert any("numpy instead" in r.message for r in caplog.records)
+        assert any("numpy instead" in r.getMessage() for r in caplog.records)
     finally:
         gain.library.cache_clear()
 
