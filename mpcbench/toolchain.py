@@ -20,13 +20,14 @@ controllers build on it).
 
 from __future__ import annotations
 
+import ctypes
 import os
 import platform
 import shlex
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -94,6 +95,23 @@ def find_compiler() -> list[str]:
             "compiled fast path: no C compiler found (set CC, or install gcc)"
         )
     return [path]
+
+
+def cached_library(
+    stem: str, key: str, build: Callable[[Path], None], cache_dir: Path | None = None
+) -> tuple[ctypes.CDLL, Path]:
+    """The ctypes library `<stem>_<key[:24]>.so` of the cache folder, built by
+    `build(path)` when it is not there yet; `key` must hash every input of the build.
+
+    Raises CompilerUnavailable when it cannot be built or loaded."""
+    directory = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    path = directory / f"{stem}_{key[:24]}.so"
+    if not path.is_file():
+        build(path)
+    try:
+        return ctypes.CDLL(str(path)), path
+    except OSError as exc:
+        raise CompilerUnavailable(f"{stem}: cannot load {path}: {exc}") from exc
 
 
 @dataclass(frozen=True)

@@ -140,15 +140,9 @@ class CompiledConstrainedMPC(ConstrainedMPC):
 
     tier = "compiled"
 
-    def __init__(
-        self,
-        plant: Plant,
-        formulation: QPFormulation,
-        backend: Backend,
-        preview: bool = False,
-    ) -> None:
-        super().__init__(plant, formulation, backend, preview)
-        self._native = cast(WholeStep, backend)
+    @property
+    def _native(self) -> WholeStep:
+        return cast(WholeStep, self.backend)
 
     def reset(
         self,

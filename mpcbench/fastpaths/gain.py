@@ -21,12 +21,10 @@ import ctypes
 import hashlib
 import json
 from functools import cache
-from pathlib import Path
 
 import numpy as np
 
-from mpcbench.errors import CompilerUnavailable
-from mpcbench.toolchain import compile_shared, default_cache_dir, default_flags, find_compiler
+from mpcbench.toolchain import cached_library, compile_shared, default_flags, find_compiler
 
 GAIN_SOURCE = r"""
 #include <stdlib.h>
@@ -59,19 +57,14 @@ void gain_free(void *handle) { free(handle); }
 
 
 @cache
-def library(cache_dir: Path | None = None) -> ctypes.CDLL:
+def library() -> ctypes.CDLL:
     """The gain library, compiled once per machine (then loaded from the cache)."""
     flags = default_flags()
     meta = json.dumps({"flags": flags, "compiler": find_compiler()}, sort_keys=True)
-    key = hashlib.sha256((GAIN_SOURCE + meta).encode()).hexdigest()[:24]
-    directory = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    path = directory / f"gain_step_{key}.so"
-    if not path.is_file():
-        compile_shared(GAIN_SOURCE, path, flags)
-    try:
-        lib = ctypes.CDLL(str(path))
-    except OSError as exc:
-        raise CompilerUnavailable(f"compiled gain: cannot load {path}: {exc}") from exc
+    key = hashlib.sha256((GAIN_SOURCE + meta).encode()).hexdigest()
+    lib, _ = cached_library(
+        "gain_step", key, lambda path: compile_shared(GAIN_SOURCE, path, flags)
+    )
     lib.gain_new.restype = ctypes.c_void_p
     lib.gain_new.argtypes = [ctypes.c_int, ctypes.c_int, *[ctypes.c_void_p] * 3]
     lib.gain_step.restype = ctypes.c_int

@@ -53,17 +53,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mpcbench.errors import CompilerUnavailable, InputError
+from mpcbench.errors import InputError
 from mpcbench.qp import QPShape, QPStep, Solution
 from mpcbench.solvers.base import merge_options
 from mpcbench.solvers.daqp_settings import DEFAULTS, INFINITY, status, warm_start_settings
-from mpcbench.toolchain import (
-    Unit,
-    compile_shared,
-    default_cache_dir,
-    default_flags,
-    find_compiler,
-)
+from mpcbench.toolchain import Unit, cached_library, compile_shared, default_flags, find_compiler
 
 DAQP_VERSION = "0.11.0"
 """The version of the vendored sources (daqp_csrc/)."""
@@ -95,20 +89,16 @@ def library_key(flags: tuple[str, ...]) -> str:
 
 
 @cache
-def library(cache_dir: Path | None = None) -> tuple[ctypes.CDLL, Path, bool]:
-    """The step library (built once per machine, then loaded from the cache), its path
-    and whether this call compiled it. Raises CompilerUnavailable."""
+def library() -> tuple[ctypes.CDLL, Path]:
+    """The step library (built once per machine, then loaded from the cache) and its
+    path. Raises CompilerUnavailable."""
     flags = default_flags()
-    directory = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    path = directory / f"daqp_step_{library_key(flags)[:24]}.so"
-    built = not path.is_file()
-    if built:
+
+    def build(path: Path) -> None:
         include = (SOURCES / "include",)
         compile_shared(STEP_SOURCE.read_text(), path, flags, _units(), include)
-    try:
-        lib = ctypes.CDLL(str(path))
-    except OSError as exc:
-        raise CompilerUnavailable(f"daqp-compiled: cannot load {path}: {exc}") from exc
+
+    lib, path = cached_library("daqp_step", library_key(flags), build)
     lib.mpcb_new.restype = _P
     lib.mpcb_new.argtypes = [_I, _I, *[_P] * 9, _P, _I, _P]
     lib.mpcb_bind.restype = None
@@ -118,7 +108,7 @@ def library(cache_dir: Path | None = None) -> tuple[ctypes.CDLL, Path, bool]:
         getattr(lib, name).argtypes = [_P]
     lib.mpcb_free.restype = None
     lib.mpcb_free.argtypes = [_P]
-    return lib, path, built
+    return lib, path
 
 
 def _pointer(array: np.ndarray) -> int:
@@ -158,7 +148,7 @@ class DAQPCompiledBackend:
     def setup(self, shape: QPShape, first: QPStep) -> None:
         """DAQP's workspace from H, A and the first step's data (set up once per run)."""
         self.close()
-        self._lib, self._library, _ = library()
+        self._lib, self._library = library()
         n, m = shape.n, shape.m
         self._n = n
         self._data = np.zeros(3 * n + 2 * m)
